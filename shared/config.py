@@ -320,10 +320,35 @@ class EstimateSettings(Settings):
     drop_late_decisions: bool = True
 
 
+class SourceSettings(Settings):
+    """Where the sensor's events come from (services/sensor/sources.py).
+
+    Every source delivers events on the host's wall clock in microseconds (the rig clock of
+    every `*_us` field); a source with its own clock maps it.
+    """
+
+    kind: Literal["sim", "aedat4", "dvxplorer"] = "sim"
+
+
+class TriggerSettings(Settings):
+    """Where the sensor's shot start comes from (services/sensor/triggers.py)."""
+
+    # "source": the source's own trigger (the simulated pulse, a recording's trigger stream).
+    kind: Literal["source", "gpio", "activity"] = "source"
+
+
+class GpioTriggerSettings(Settings):
+    """The launcher's photoresistor pulse on a GPIO line (libgpiod v2)."""
+
+
+class FestoSettings(Settings):
+    """The Festo CMMP-AS controller: position-record bits, start strobe, motion complete."""
+
+
 class ActuateSettings(Settings):
     """The actuate service: which rail it drives and what it refuses."""
 
-    driver: Literal["sim"] = "sim"
+    driver: Literal["sim", "festo"] = "sim"
     # A command older than this when it arrives is refused (the ball has moved on).
     max_command_age_s: float = Field(0.050, gt=0, le=5.0)
     # Carriage position published this often while moving (and 10 Hz at rest).
@@ -347,6 +372,10 @@ class RigConfig(Settings):
     infer: InferSettings = InferSettings()
     estimate: EstimateSettings = EstimateSettings()
     actuate: ActuateSettings = ActuateSettings()
+    source: SourceSettings = SourceSettings()
+    trigger: TriggerSettings = TriggerSettings()
+    gpio_trigger: GpioTriggerSettings = GpioTriggerSettings()
+    festo: FestoSettings = FestoSettings()
     hosts: dict[str, HostSettings] = Field(default_factory=lambda: {"local": HostSettings()})
 
     @model_validator(mode="after")

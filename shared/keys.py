@@ -48,6 +48,11 @@ class Keys:
     def rail_command(self) -> str:
         return f"{self.root}/actuate/command"
 
+    # estimate -> actuate: "the commander is alive"; the actuator's watchdog holds without it
+    @property
+    def heartbeat(self) -> str:
+        return f"{self.root}/actuate/heartbeat"
+
     # actuate -> everyone
     @property
     def rail_state(self) -> str:

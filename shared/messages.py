@@ -175,6 +175,14 @@ class EStop(Message):
     wall_ns: int = Field(ge=0)
 
 
+class Heartbeat(Message):
+    """The estimate service is alive and its link to actuate works (the actuator's watchdog)."""
+
+    schema_name = "heartbeat"
+    sender: str = Field(max_length=64)
+    wall_ns: int = Field(ge=0)
+
+
 class FireShot(Message):
     """Ask the simulated launcher to fire shot `shot_id`, drawn from (seed, shot_id)."""
 

@@ -363,7 +363,13 @@ def test_area_equals_the_cell_mean_on_small_exact_cases() -> None:
 
 def test_resize_matches_brute_force_cells_on_random_images() -> None:
     rng = np.random.default_rng(5)
-    for height, width, size in [(37, 23, 10), (20, 30, 7), (5, 4, 9)]:
+    for height, width, size in [
+        (37, 23, 10),
+        (20, 30, 7),
+        (5, 4, 9),
+        (192, 256, 128),
+        (480, 640, 250),
+    ]:
         image = (rng.random((height, width)) < 0.2).astype(np.uint8)
         np.testing.assert_array_equal(
             resize_binary(image, size, "maxpool"), _cells_brute(image, size, "max")

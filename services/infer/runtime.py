@@ -137,6 +137,10 @@ class OnnxPredictor(Predictor):
         # One graph, run one batch at a time: parallelism inside operators is what helps.
         options.inter_op_num_threads = 1
         options.execution_mode = onnxruntime.ExecutionMode.ORT_SEQUENTIAL
+        # Idle pool threads would spin between BEHIs: one BEHI every 10 ms on 2 threads kept a
+        # whole core busy (104 % CPU against 5 %) to save 0.18 ms per inference, and that core
+        # is the one the other services of the host need.
+        options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         try:
             available = set(onnxruntime.get_available_providers())
             providers = [p for p in _GPU_PROVIDERS if p in available] + ["CPUExecutionProvider"]

@@ -23,6 +23,10 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("train", "train", "train the prediction network on a sample set"),
     ("export", "train:register_export", "export a checkpoint to ONNX"),
     ("eval", "eval", "the paper's evaluation tables for models on held-out sample sets"),
+    ("record", "record", "record a rig's zenoh traffic to an MCAP file"),
+    ("replay", "replay", "play an MCAP recording back into a running stack"),
+    ("status", "status", "the live services of a rig: hosts, rates, latencies, drops"),
+    ("estop", "estop", "halt the rail now from any peer (--release lifts the halt)"),
 )
 
 

@@ -3,7 +3,9 @@
 `evcatcher up` and `evcatcher demo` both use this: one router session in this process
 (listening on the host's endpoints, connecting to other hosts'), one child process per
 service placed on the host, start-up confirmed by the services' liveliness tokens (never by
-sleeping), shutdown by SIGINT with a SIGKILL fallback.
+sleeping), shutdown by SIGINT with a SIGKILL fallback. With `supervise=True` a service that
+dies after start-up is started again, after a back-off that doubles while it keeps dying
+(`RESTART_BACKOFF_S`), each restart logged.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -37,6 +40,13 @@ SERVICE_MODULES = {
 }
 
 
+# Supervision: the first restart waits this long, each further one twice as long, at most
+# the maximum; a service that stayed up RESTART_RESET_S starts again from the first.
+RESTART_BACKOFF_S = 0.5
+RESTART_BACKOFF_MAX_S = 8.0
+RESTART_RESET_S = 30.0
+
+
 class LaunchError(EvcatcherError):
     """A service did not come up, or died during start-up."""
 
@@ -54,6 +64,7 @@ class Host:
         extra_args: dict[str, list[str]] | None = None,
         log_dir: Path | None = None,
         startup_timeout_s: float = 60.0,
+        supervise: bool = False,
     ) -> None:
         if host not in config.hosts:
             raise LaunchError(
@@ -70,6 +81,12 @@ class Host:
         self._startup_timeout_s = startup_timeout_s
         self.router: zenoh.Session | None = None
         self.processes: dict[str, subprocess.Popen[bytes]] = {}
+        # Supervision: restarts per service, and the thread that does them.
+        self.restarts: dict[str, int] = {}
+        self._supervise = supervise
+        self._stopping = threading.Event()
+        self._supervisor: threading.Thread | None = None
+        self._spawned_s: dict[str, float] = {}
 
     def __enter__(self) -> Host:
         try:
@@ -89,26 +106,76 @@ class Host:
 
     def start(self) -> None:
         network = self.config.hosts[self.host].network
-        self.router = open_session(router_config(network), what=f"router of {self.host}")
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.router = open_session(
+            router_config(network, host=self.host, rig=self.config), what=f"router of {self.host}"
+        )
         for service in self.services:
-            command = [
-                sys.executable,
-                "-m",
-                SERVICE_MODULES[service],
-                "--host",
-                self.host,
-                *self._config_args,
-                *self._extra_args.get(service, []),
-            ]
-            output = subprocess.DEVNULL
-            if self._log_dir is not None:
-                self._log_dir.mkdir(parents=True, exist_ok=True)
-                output = (self._log_dir / f"{service}.log").open("wb")  # type: ignore[assignment]
-            self.processes[service] = subprocess.Popen(
-                command, stdout=output, stderr=subprocess.STDOUT, env=env
-            )
+            self._spawn(service, append=False)
         self.wait_until_up()
+        if self._supervise:
+            self._supervisor = threading.Thread(
+                target=self._supervise_loop, name=f"supervise-{self.host}", daemon=True
+            )
+            self._supervisor.start()
+
+    def _spawn(self, service: str, *, append: bool) -> None:
+        """Start one service process; a restarted one appends to its log."""
+        command = [
+            sys.executable,
+            "-m",
+            SERVICE_MODULES[service],
+            "--host",
+            self.host,
+            *self._config_args,
+            *self._extra_args.get(service, []),
+        ]
+        output = subprocess.DEVNULL
+        if self._log_dir is not None:
+            self._log_dir.mkdir(parents=True, exist_ok=True)
+            mode = "ab" if append else "wb"
+            output = (self._log_dir / f"{service}.log").open(mode)  # type: ignore[assignment]
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.processes[service] = subprocess.Popen(
+            command, stdout=output, stderr=subprocess.STDOUT, env=env
+        )
+        self._spawned_s[service] = time.monotonic()
+
+    def _supervise_loop(self) -> None:
+        """Restart every service that died after start-up, with a doubling back-off."""
+        due: dict[str, float] = {}
+        streak: dict[str, int] = {}
+        while not self._stopping.wait(0.1):
+            now = time.monotonic()
+            for service, process in list(self.processes.items()):
+                code = process.poll()
+                if code is None:
+                    continue
+                if service not in due:
+                    lived_s = now - self._spawned_s.get(service, now)
+                    streak[service] = 0 if lived_s > RESTART_RESET_S else streak.get(service, 0)
+                    delay_s = min(RESTART_BACKOFF_MAX_S, RESTART_BACKOFF_S * 2 ** streak[service])
+                    streak[service] += 1
+                    due[service] = now + delay_s
+                    log.warning(
+                        "%s: %s exited (code %s) after %.1f s; restarting in %.1f s%s",
+                        self.host,
+                        service,
+                        code,
+                        lived_s,
+                        delay_s,
+                        self._log_hint([service]),
+                    )
+                elif now >= due[service] and not self._stopping.is_set():
+                    del due[service]
+                    self._spawn(service, append=True)
+                    self.restarts[service] = self.restarts.get(service, 0) + 1
+                    log.warning(
+                        "%s: %s restarted (restart %d, pid %d)",
+                        self.host,
+                        service,
+                        self.restarts[service],
+                        self.processes[service].pid,
+                    )
 
     def alive_keys(self) -> set[str]:
         return {self.keys.alive_of(service, self.host) for service in self.services}
@@ -143,6 +210,10 @@ class Host:
         return " (see " + ", ".join(str(self._log_dir / f"{s}.log") for s in services) + ")"
 
     def stop(self, timeout_s: float = 10.0) -> None:
+        self._stopping.set()
+        if self._supervisor is not None:
+            self._supervisor.join()
+            self._supervisor = None
         for process in self.processes.values():
             if process.poll() is None:
                 process.send_signal(signal.SIGINT)

@@ -216,8 +216,30 @@ def _check_endpoint(endpoint: str) -> str:
     return endpoint
 
 
+class TlsSettings(Settings):
+    """TLS on every link of a host, both ends proving who they are with certificates of one CA.
+
+    The files are checked when a session is opened (a host never needs another host's keys);
+    deploy/certs/make-certs.sh makes them, docs/security.md says how.
+    """
+
+    # The deployment's certificate authority: every peer's certificate must be signed by it.
+    ca_certificate_file: str = Field(min_length=1)
+    # Holds router-<host>.pem/.key for the host's router and <identity>.pem/.key for each
+    # service (the certificate's common name is the identity access control matches).
+    certificates_dir: str = Field(min_length=1)
+
+
+class AuthSettings(Settings):
+    """zenoh user/password authentication; the passwords live in a file, never in the rig TOML."""
+
+    # zenoh's dictionary file, one `user:password` line per identity: each service logs in as
+    # its own name, the router as router-<host>; the router admits every user listed.
+    credentials_file: str = Field(min_length=1)
+
+
 class NetworkSettings(Settings):
-    """How one host's zenoh router listens and whom it connects to."""
+    """How one host's zenoh router listens, whom it connects to, and who may talk through it."""
 
     # The router of this host listens here; the host's services connect to it.
     listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
@@ -225,15 +247,43 @@ class NetworkSettings(Settings):
     connect: tuple[str, ...] = ()
     # Multicast scouting finds peers on a LAN; off by default so nothing leaves loopback.
     multicast_scouting: bool = False
-    # A zenoh JSON5 file merged into the router's configuration (TLS, authentication, ACL).
+    # A zenoh JSON5 file the router's and services' configurations start from (tuning).
     zenoh_config_file: str | None = None
     # How long a service (a client of the host's router) waits for the router to answer.
     connect_timeout_s: float = Field(10.0, ge=0, le=3600)
+    # Security (docs/security.md); all off by default, where everything stays on loopback.
+    tls: TlsSettings | None = None
+    auth: AuthSettings | None = None
+    # The router forwards only what shared/session.py's access policy allows: only estimate
+    # publishes rail commands, only actuate receives them. Needs auth (the identities).
+    access_control: bool = False
 
     @field_validator("listen", "connect")
     @classmethod
     def _endpoints(cls, value: tuple[str, ...]) -> tuple[str, ...]:
         return tuple(_check_endpoint(item) for item in value)
+
+    @model_validator(mode="after")
+    def _security(self) -> NetworkSettings:
+        for endpoint in (*self.listen, *self.connect):
+            is_tls = endpoint.startswith("tls/")
+            if self.tls is not None and not is_tls:
+                raise ValueError(
+                    f"endpoint {endpoint!r} is not tls/ although [tls] is set: "
+                    "every link of a TLS host must be encrypted"
+                )
+            if self.tls is None and is_tls:
+                raise ValueError(f"endpoint {endpoint!r} needs a [tls] table (certificates)")
+        if self.access_control and self.auth is None:
+            raise ValueError(
+                "access_control needs [auth]: the rules tell services apart by their login"
+            )
+        if self.access_control and self.connect and self.tls is None:
+            raise ValueError(
+                "access_control with connect needs [tls]: a router this host connects to "
+                "is known by its certificate only"
+            )
+        return self
 
 
 class HostSettings(Settings):
@@ -313,36 +363,219 @@ class EstimateSettings(Settings):
     margin_s: float = Field(0.020, ge=0, le=1.0)
     # False is the paper's ablation: every prediction weighs the same.
     weighted: bool = True
-    # A shot with no commit this long after it opened is dropped (predictions stopped).
+    # A shot with no commit this long after it opened is given up: a safe command
+    # (actuate.safe_action) with the reason, and a warning in the log.
     timeout_s: float = Field(1.0, gt=0, le=60.0)
+    # A shot whose predictions stop (none this long after the trigger or the last one) is
+    # given up the same way: "estimate timed out" (infer or sensor gone, the link lost).
+    # Shorter gets the reason to the judge before a fast ball lands, but a CPU stall that
+    # long (seen once at 205 ms on a loaded 2-core machine) then loses a catch.
+    prediction_timeout_s: float = Field(0.3, gt=0, le=10.0)
+    # The heartbeat the actuator's watchdog waits for (actuate.watchdog_s): this often.
+    heartbeat_period_s: float = Field(0.1, gt=0, le=10.0)
     # Drop a decision that comes after its own estimated impact (the move could only leave
     # the rail off-centre for the next shot). Off only for benchmarks with untrained models.
     drop_late_decisions: bool = True
 
 
+DvxplorerReadoutFps = Literal[
+    "CONSTANT_100",
+    "CONSTANT_200",
+    "CONSTANT_500",
+    "CONSTANT_1000",
+    "CONSTANT_LOSSY_2000",
+    "CONSTANT_LOSSY_5000",
+    "CONSTANT_LOSSY_10000",
+    "VARIABLE_2000",
+    "VARIABLE_5000",
+    "VARIABLE_10000",
+    "VARIABLE_15000",
+]
+
+
 class SourceSettings(Settings):
-    """Where the sensor's events come from (services/sensor/sources.py).
+    """Where the sensor's events come from (services/sensor/sources.py, docs/sources.md).
 
     Every source delivers events on the host's wall clock in microseconds (the rig clock of
     every `*_us` field); a source with its own clock maps it.
     """
 
-    kind: Literal["sim", "aedat4", "dvxplorer"] = "sim"
+    # sim: the simulated launcher and camera (FireShot requests); dataset: the shots of an
+    # `evcatcher dataset` directory or one shot file, back to back; aedat4: a DV recording;
+    # dvxplorer: a live camera through dv-processing.
+    kind: Literal["sim", "dataset", "aedat4", "dvxplorer"] = "sim"
+    # The dataset directory, shot file or AEDAT4 recording (dataset and aedat4 only).
+    path: str | None = None
+    # recorded: replay on the wall clock at the recorded pace; fast: as fast as the sensor
+    # can read (event times then run ahead of the wall clock, see docs/sources.md).
+    pace: Literal["recorded", "fast"] = "recorded"
+    # dataset: the pause between one shot's last event and the next shot's first.
+    shot_gap_s: float = Field(0.5, ge=0, le=60.0)
+    # dataset, aedat4: the replay starts once a liveliness token of each of these is up
+    # (`evcatcher/<rig>/alive/<name>/*`, e.g. ["infer", "estimate"]), so no shot is played to
+    # a service still loading; after replay_wait_s it starts anyway, with a warning.
+    replay_after: tuple[str, ...] = ()
+    replay_wait_s: float = Field(60.0, ge=0, le=3600.0)
+    # dvxplorer: the camera's serial number (None: the first camera found).
+    camera_serial: str | None = Field(None, min_length=1, max_length=64)
+    # dvxplorer settings applied through dv-processing (None: the camera's own default).
+    contrast_threshold_on: int | None = Field(None, ge=1, le=255)
+    contrast_threshold_off: int | None = Field(None, ge=1, le=255)
+    readout_fps: DvxplorerReadoutFps | None = None
+    flip_horizontal: bool = False
+    flip_vertical: bool = False
+    # dvxplorer: timestamp the SIGNAL_IN line's rising edges (the photoresistor wired to the
+    # camera's sync connector) as the source's own trigger.
+    signal_in_trigger: bool = True
+    # dvxplorer: the camera clock is mapped onto the host's with the minimum of
+    # (arrival - event time) over this long (follows the crystals' drift).
+    clock_window_s: float = Field(2.0, gt=0, le=600.0)
+
+    @model_validator(mode="after")
+    def _path(self) -> SourceSettings:
+        if self.kind in ("dataset", "aedat4") and not self.path:
+            raise ValueError(f"source.kind {self.kind!r} needs source.path")
+        for name in self.replay_after:
+            if not re.match(r"^[A-Za-z0-9_-]+$", name):
+                raise ValueError(f"replay_after: {name!r} must be letters, digits, '-' or '_'")
+        return self
 
 
 class TriggerSettings(Settings):
     """Where the sensor's shot start comes from (services/sensor/triggers.py)."""
 
-    # "source": the source's own trigger (the simulated pulse, a recording's trigger stream).
+    # "source": the source's own trigger (the simulated pulse, a recording's trigger stream,
+    # the camera's SIGNAL_IN); "gpio": the photoresistor on a GPIO line ([gpio_trigger]);
+    # "activity": a software trigger from event activity, for rigs without a photoresistor.
     kind: Literal["source", "gpio", "activity"] = "source"
+    # Activity: events are counted per square cell of this size inside the region
+    # (x0, y0, width, height; None: the whole sensor), in 1 ms bins.
+    activity_cell_px: int = Field(16, ge=1, le=512)
+    activity_region_px: tuple[int, int, int, int] | None = None
+    # A shot fires when one cell counts at least activity_events in the last activity_window_s
+    # after that cell stayed below activity_quiet_events per window for activity_quiet_s.
+    activity_window_s: float = Field(0.003, ge=0.001, le=0.1)
+    activity_events: int = Field(8, ge=1, le=1_000_000)
+    activity_quiet_events: int = Field(5, ge=1, le=1_000_000)
+    activity_quiet_s: float = Field(0.05, ge=0, le=10.0)
+    # No second shot this long after one fired (a flight lasts up to ~0.5 s).
+    activity_holdoff_s: float = Field(1.0, ge=0, le=60.0)
+
+    @model_validator(mode="after")
+    def _activity(self) -> TriggerSettings:
+        if self.activity_quiet_events > self.activity_events:
+            raise ValueError("activity_quiet_events is above activity_events")
+        region = self.activity_region_px
+        if region is not None and (min(region[:2]) < 0 or min(region[2:]) < 1):
+            raise ValueError(
+                f"activity_region_px {region} must be (x0 >= 0, y0 >= 0, width >= 1, height >= 1)"
+            )
+        return self
 
 
 class GpioTriggerSettings(Settings):
-    """The launcher's photoresistor pulse on a GPIO line (libgpiod v2)."""
+    """The launcher's photoresistor pulse on a GPIO line (libgpiod v2), see docs/wiring.md.
+
+    The line has no default: a rig that uses `trigger.kind = "gpio"` names its line (find it
+    with `gpioinfo`), so an unconfigured rig cannot listen on some other device's pin.
+    """
+
+    chip_path: str = Field("/dev/gpiochip0", min_length=1)
+    line_offset: int | None = Field(None, ge=0, le=4095)
+    # The comparator's output edge that marks the ball leaving the launcher.
+    edge: Literal["rising", "falling", "both"] = "rising"
+    # Invert the line in the kernel (an open-collector comparator pulls the line low).
+    active_low: bool = False
+    bias: Literal["as_is", "disabled", "pull_up", "pull_down"] = "as_is"
+    # Edges closer than this to the previous edge are contact/comparator bounce (software
+    # debounce on the kernel's raw edge timestamps, so the leading edge keeps its time).
+    debounce_s: float = Field(0.002, ge=0, le=1.0)
+    # At most one trigger this close together: one shot, one trigger.
+    holdoff_s: float = Field(0.100, ge=0, le=60.0)
+    # The kernel's timestamp clock; monotonic timestamps are mapped onto the wall clock.
+    event_clock: Literal["monotonic", "realtime"] = "monotonic"
 
 
 class FestoSettings(Settings):
-    """The Festo CMMP-AS controller: position-record bits, start strobe, motion complete."""
+    """The Festo CMMP-AS controller: position-record bits, start strobe, motion complete.
+
+    Line offsets are on `chip_path` (see docs/wiring.md); the required ones have no default,
+    so a rig with `actuate.driver = "festo"` must name them. Output lines are driven ACTIVE
+    for a set bit / an asserted signal, inputs are read as ACTIVE when the controller's
+    output is on; `*_active_low` inverts them in the kernel for an inverting interface board.
+    """
+
+    chip_path: str = Field("/dev/gpiochip0", min_length=1)
+    # Position-record number in binary, least significant bit first.
+    record_bit_lines: tuple[int, ...] = ()
+    start_line: int | None = Field(None, ge=0, le=4095)
+    enable_line: int | None = Field(None, ge=0, le=4095)
+    # Held ACTIVE while the axis may move; a halt drops it (the controller's stop input is
+    # wired so that a low level or a broken wire stops the axis).
+    stop_line: int | None = Field(None, ge=0, le=4095)
+    motion_complete_line: int | None = Field(None, ge=0, le=4095)
+    ready_line: int | None = Field(None, ge=0, le=4095)
+    error_line: int | None = Field(None, ge=0, le=4095)
+    outputs_active_low: bool = False
+    inputs_active_low: bool = False
+    # Record number of table index 0; record 0 is usually homing on a CMMP-AS.
+    first_record: int = Field(1, ge=0, le=255)
+    homing_record: int = Field(0, ge=0, le=255)
+    # Record bits stand this long before the start strobe rises, which is held strobe_s.
+    settle_s: float = Field(0.002, ge=0, le=0.1)
+    strobe_s: float = Field(0.005, gt=0, le=0.5)
+    # Motion complete must drop (start acknowledged) within this after the strobe rises,
+    # and come back within the record's planned move time plus motion_timeout_s.
+    start_ack_timeout_s: float = Field(0.050, gt=0, le=5.0)
+    motion_timeout_s: float = Field(0.100, gt=0, le=60.0)
+    homing_timeout_s: float = Field(30.0, gt=0, le=600.0)
+    ready_timeout_s: float = Field(2.0, gt=0, le=60.0)
+    # What the driver does once the lines are up: home then centre, only centre, or nothing
+    # (the axis is known to rest at the centre).
+    startup: Literal["home", "centre", "none"] = "home"
+
+    @field_validator("record_bit_lines")
+    @classmethod
+    def _bit_lines(cls, value: tuple[int, ...]) -> tuple[int, ...]:
+        if len(value) > 8:
+            raise ValueError(f"{len(value)} record bit lines; a record number has at most 8 bits")
+        if any(not 0 <= offset <= 4095 for offset in value):
+            raise ValueError(f"line offsets must be in 0 .. 4095, got {value}")
+        return value
+
+    def lines(self) -> dict[str, int]:
+        """Every configured line by setting name (record bits as record_bit_lines[i])."""
+        named: dict[str, int] = {
+            f"record_bit_lines[{i}]": offset for i, offset in enumerate(self.record_bit_lines)
+        }
+        for name in (
+            "start_line",
+            "enable_line",
+            "stop_line",
+            "motion_complete_line",
+            "ready_line",
+            "error_line",
+        ):
+            offset = getattr(self, name)
+            if offset is not None:
+                named[name] = offset
+        return named
+
+    @model_validator(mode="after")
+    def _distinct(self) -> FestoSettings:
+        owners: dict[int, str] = {}
+        for name, offset in self.lines().items():
+            if offset in owners:
+                raise ValueError(f"{name} and {owners[offset]} are both line {offset}")
+            owners[offset] = name
+        if self.record_bit_lines and self.homing_record >= 1 << len(self.record_bit_lines):
+            raise ValueError(
+                f"homing_record {self.homing_record} does not fit in "
+                f"{len(self.record_bit_lines)} record bit lines"
+            )
+        if self.homing_record == self.first_record:
+            raise ValueError(f"homing_record and first_record are both record {self.first_record}")
+        return self
 
 
 class ActuateSettings(Settings):
@@ -353,6 +586,16 @@ class ActuateSettings(Settings):
     max_command_age_s: float = Field(0.050, gt=0, le=5.0)
     # Carriage position published this often while moving (and 10 Hz at rest).
     state_rate_hz: float = Field(100.0, gt=0, le=1000.0)
+    # The watchdog: once a Heartbeat of the estimate service was seen, a silence this long
+    # trips it (safe_action; commands refused) until heartbeats come back (docs/safety.md).
+    watchdog_s: float = Field(0.5, gt=0, le=60.0)
+    # What the rail does when the watchdog trips or the estimate gives a shot up: "hold"
+    # stops the carriage where it is; "centre" stops it and brings it back to the centre.
+    safe_action: Literal["hold", "centre"] = "hold"
+    # Soft limits of the commanded records, |x| <= soft_limit_m (None: rail.half_span_m).
+    # A target beyond soft limit + the net's width is refused as bad data; one inside goes
+    # to the nearest record within the soft limits (docs/safety.md).
+    soft_limit_m: float | None = Field(None, gt=0)
 
 
 class RigConfig(Settings):

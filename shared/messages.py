@@ -167,12 +167,13 @@ class RailTable(Message):
 
 
 class EStop(Message):
-    """Halt the rail now."""
+    """Halt the rail now; with `release`, lift the halt (the carriage returns to the centre)."""
 
     schema_name = "estop"
     reason: str = Field(max_length=200)
     sender: str = Field(max_length=64)
     wall_ns: int = Field(ge=0)
+    release: bool = False
 
 
 class Heartbeat(Message):
@@ -228,3 +229,10 @@ class ServiceStats(Message):
     malformed: dict[str, int]
     dropped: dict[str, int]
     latency_ms_p50: dict[str, float]
+
+
+# Every message type by its schema name: what a recording's schemas and a replay's payloads are
+# looked up in (evcatcher/recording.py). Keep it last: a class defined below it is missing.
+MESSAGE_TYPES: dict[str, type[Message]] = {
+    cls.schema_name: cls for cls in Message.__subclasses__() if cls.__module__ == __name__
+}

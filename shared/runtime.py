@@ -23,7 +23,7 @@ from shared.config import RigConfig
 from shared.keys import Keys
 from shared.messages import ServiceStats
 from shared.session import client_config, now_ns, open_session
-from shared.wire import Message, WireError, decode, encode
+from shared.wire import MAX_PAYLOAD_BYTES, Message, WireError, decode, encode
 
 M = TypeVar("M", bound=Message)
 log = logging.getLogger("evcatcher")
@@ -62,7 +62,9 @@ class ServiceRuntime:
         self.service = service
         self.host = host
         self.keys = Keys(config.name)
-        self.session = open_session(client_config(config.hosts[host].network), what=service)
+        self.session = open_session(
+            client_config(config.hosts[host].network, identity=service, host=host), what=service
+        )
         self.stop_event = threading.Event()
         self._lock = threading.Lock()
         self._counters: dict[str, Counter[str]] = {
@@ -104,6 +106,12 @@ class ServiceRuntime:
         def on_sample(sample: Any) -> None:
             self.count("received", key)
             try:
+                # Size first: to_bytes() copies, and a hostile payload may be huge.
+                size = len(sample.payload)
+                if size > MAX_PAYLOAD_BYTES:
+                    raise WireError(
+                        f"{kind.schema_name}: payload of {size} bytes exceeds {MAX_PAYLOAD_BYTES}"
+                    )
                 message = decode(sample.payload.to_bytes(), kind)
             except WireError as error:
                 self.count("malformed", key)

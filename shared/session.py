@@ -2,6 +2,11 @@
 
 Each host runs one router (started by `evcatcher up`) that listens on the host's endpoints and
 connects to the other hosts' routers; the services on the host connect to it as clients.
+
+A secured host (docs/security.md) adds TLS with certificates on both ends, a zenoh login per
+identity, and the router's access policy built here from the rig's keys: only estimate
+publishes rail commands (and the heartbeat), only actuate receives them. The identity of a
+service is its name: the common name of its certificate and its zenoh user.
 """
 
 from __future__ import annotations
@@ -9,17 +14,215 @@ from __future__ import annotations
 import json
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import zenoh
 
-from shared.config import NetworkSettings
+from shared.config import SERVICE_NAMES, NetworkSettings, RigConfig
 from shared.errors import EvcatcherError
+from shared.keys import Keys
+
+# An identity that is no service: tools an operator runs (an e-stop button, a console).
+OPERATOR = "operator"
+# Every message kind zenoh 1.x access control filters.
+_ALL_MESSAGES = (
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "reply",
+    "declare_queryable",
+    "liveliness_token",
+    "liveliness_query",
+    "declare_liveliness_subscriber",
+)
 
 
 class SessionError(EvcatcherError):
     """A zenoh session could not be opened with the configured endpoints."""
+
+
+def router_identity(host: str) -> str:
+    """The identity of a host's router: its certificate's common name and its zenoh user."""
+    return f"router-{host}"
+
+
+@dataclass(frozen=True)
+class ProtectedKey:
+    """A key only some identities may publish on and only some may receive."""
+
+    key: str
+    publishers: tuple[str, ...]
+    receivers: tuple[str, ...]
+
+
+def protected_keys(keys: Keys) -> tuple[ProtectedKey, ...]:
+    """The keys that move or stop the rail, and who may use them (the rest is open to all)."""
+    return (
+        ProtectedKey(keys.rail_command, publishers=("estimate",), receivers=("actuate",)),
+        ProtectedKey(keys.heartbeat, publishers=("estimate",), receivers=("actuate",)),
+        ProtectedKey(keys.estop, publishers=("estimate", "viz", OPERATOR), receivers=("actuate",)),
+    )
+
+
+def access_policy(rig: str, hosts: Iterable[str], *, tls: bool) -> dict[str, Any]:
+    """The zenoh `access_control` table of every router of a rig.
+
+    Deny by default; every known identity (the services, the operator, the rig's routers)
+    may use the rig's keys; explicit denies, which win over allows, keep the protected keys
+    to their publishers (ingress puts) and receivers (their subscriptions, and the router's
+    egress puts, which also stop a wildcard subscriber). Routers are not restricted: each
+    filters its own clients, and a put arriving from another host was filtered there.
+    A service's subject matches its zenoh user and, on TLS links, its certificate's common
+    name too; a router's subject matches its certificate (its user without TLS).
+    """
+    keys = Keys(rig)
+    services = (*SERVICE_NAMES, OPERATOR)
+    routers = tuple(router_identity(h) for h in hosts)
+
+    def subject(identity: str) -> dict[str, Any]:
+        entry: dict[str, Any] = {"id": identity, "usernames": [identity]}
+        if tls:
+            entry["cert_common_names"] = [identity]
+        if tls and identity in routers:
+            # A zenoh login only goes from the opener to the listener: the router that opened
+            # a link to another host's router knows that router by its certificate alone.
+            del entry["usernames"]
+        return entry
+
+    rules: list[dict[str, Any]] = [
+        {
+            "id": "rig",
+            "messages": list(_ALL_MESSAGES),
+            "flows": ["ingress", "egress"],
+            "permission": "allow",
+            "key_exprs": [keys.all],
+        }
+    ]
+    policies: list[dict[str, Any]] = [{"rules": ["rig"], "subjects": [*services, *routers]}]
+    for protected in protected_keys(keys):
+        name = protected.key.rsplit("/", 1)[-1]
+        rules.append(
+            {
+                "id": f"publish-{name}",
+                "messages": ["put", "delete"],
+                "flows": ["ingress"],
+                "permission": "deny",
+                "key_exprs": [protected.key],
+            }
+        )
+        rules.append(
+            {
+                "id": f"subscribe-{name}",
+                "messages": ["declare_subscriber"],
+                "flows": ["ingress"],
+                "permission": "deny",
+                "key_exprs": [protected.key],
+            }
+        )
+        rules.append(
+            {
+                "id": f"deliver-{name}",
+                "messages": ["put", "delete"],
+                "flows": ["egress"],
+                "permission": "deny",
+                "key_exprs": [protected.key],
+            }
+        )
+        not_publishers = [s for s in services if s not in protected.publishers]
+        not_receivers = [s for s in services if s not in protected.receivers]
+        policies.append({"rules": [f"publish-{name}"], "subjects": not_publishers})
+        policies.append(
+            {"rules": [f"subscribe-{name}", f"deliver-{name}"], "subjects": not_receivers}
+        )
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": [subject(identity) for identity in (*services, *routers)],
+        "policies": policies,
+    }
+
+
+def _setting(host: str | None, name: str) -> str:
+    return f"hosts.{host}.network.{name}" if host else f"network.{name}"
+
+
+def _existing(path: Path, *, setting: str, what: str) -> str:
+    if not path.is_file():
+        raise SessionError(
+            f"{setting}: {what} {path} does not exist (deploy/certs/make-certs.sh makes it)"
+        )
+    return str(path)
+
+
+def _password(credentials: Path, user: str, *, setting: str) -> str:
+    """The password of `user` in a zenoh dictionary file (`user:password` lines)."""
+    try:
+        lines = credentials.read_text().splitlines()
+    except OSError as error:
+        raise SessionError(f"{setting}: cannot read {credentials}: {error.strerror}") from None
+    for number, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        name, colon, password = line.partition(":")
+        if not colon or not name or not password:
+            raise SessionError(f"{setting}: {credentials} line {number} is not user:password")
+        if name == user:
+            return password
+    raise SessionError(f"{setting}: {credentials} has no line for user {user!r}")
+
+
+def _secure(
+    conf: zenoh.Config,
+    network: NetworkSettings,
+    *,
+    identity: str,
+    host: str | None,
+    router: bool,
+) -> None:
+    """TLS with this identity's certificate and the zenoh login of this identity."""
+    if network.tls is not None:
+        setting = _setting(host, "tls")
+        directory = Path(network.tls.certificates_dir)
+        certificate = _existing(
+            directory / f"{identity}.pem",
+            setting=f"{setting}.certificates_dir",
+            what=f"the certificate of {identity}",
+        )
+        key = _existing(
+            directory / f"{identity}.key",
+            setting=f"{setting}.certificates_dir",
+            what=f"the private key of {identity}",
+        )
+        tls: dict[str, Any] = {
+            "root_ca_certificate": _existing(
+                Path(network.tls.ca_certificate_file),
+                setting=f"{setting}.ca_certificate_file",
+                what="the CA certificate",
+            ),
+            "enable_mtls": True,
+            "verify_name_on_connect": True,
+            "connect_certificate": certificate,
+            "connect_private_key": key,
+        }
+        if router:
+            tls |= {"listen_certificate": certificate, "listen_private_key": key}
+        conf.insert_json5("transport/link/tls", json.dumps(tls))
+    if network.auth is not None:
+        setting = _setting(host, "auth.credentials_file")
+        credentials = Path(network.auth.credentials_file)
+        _existing(credentials, setting=setting, what="the credentials file")
+        usrpwd: dict[str, Any] = {
+            "user": identity,
+            "password": _password(credentials, identity, setting=setting),
+        }
+        if router:
+            usrpwd["dictionary_file"] = str(credentials)
+        conf.insert_json5("transport/auth/usrpwd", json.dumps(usrpwd))
 
 
 def _base_config(network: NetworkSettings) -> zenoh.Config:
@@ -40,17 +243,43 @@ def _local(endpoint: str) -> str:
     return endpoint.replace("/0.0.0.0:", "/127.0.0.1:").replace("/[::]:", "/[::1]:")
 
 
-def router_config(network: NetworkSettings) -> zenoh.Config:
-    """Configuration of a host's router: listens on network.listen, connects to network.connect."""
+def _secured(network: NetworkSettings) -> bool:
+    return network.tls is not None or network.auth is not None
+
+
+def router_config(
+    network: NetworkSettings, *, host: str | None = None, rig: RigConfig | None = None
+) -> zenoh.Config:
+    """Configuration of a host's router: listens on network.listen, connects to network.connect.
+
+    A secured host's router needs its `host` name (its identity router-<host>) and, with
+    access control on, the `rig` whose keys and hosts the policy covers.
+    """
     conf = _base_config(network)
     conf.insert_json5("mode", '"router"')
     conf.insert_json5("listen/endpoints", json.dumps(list(network.listen)))
     conf.insert_json5("connect/endpoints", json.dumps(list(network.connect)))
+    if _secured(network):
+        if host is None:
+            raise SessionError("the router of a host with [tls] or [auth] needs its host name")
+        _secure(conf, network, identity=router_identity(host), host=host, router=True)
+    if network.access_control:
+        if rig is None:
+            raise SessionError("a router with access_control needs the rig it guards")
+        policy = access_policy(rig.name, rig.hosts, tls=network.tls is not None)
+        conf.insert_json5("access_control", json.dumps(policy))
     return conf
 
 
-def client_config(network: NetworkSettings) -> zenoh.Config:
-    """Configuration of a service: a client of its host's router."""
+def client_config(
+    network: NetworkSettings, *, identity: str = OPERATOR, host: str | None = None
+) -> zenoh.Config:
+    """Configuration of a service or a tool: a client of its host's router.
+
+    On a secured host the session logs in as `identity` (a service passes its name; tools such
+    as status, record or estop are the operator) with that identity's certificate and
+    password; `host` only makes error messages name the setting.
+    """
     if not network.listen:
         raise SessionError("the host's network.listen is empty: services have no router to reach")
     conf = _base_config(network)
@@ -58,6 +287,8 @@ def client_config(network: NetworkSettings) -> zenoh.Config:
     conf.insert_json5("connect/endpoints", json.dumps([_local(e) for e in network.listen]))
     # A service may start before its router (systemd, a launcher on another terminal).
     conf.insert_json5("connect/timeout_ms", json.dumps(round(network.connect_timeout_s * 1000)))
+    if _secured(network):
+        _secure(conf, network, identity=identity, host=host, router=False)
     return conf
 
 

@@ -28,6 +28,11 @@ from shared.errors import EvcatcherError
 # Refuse arrays past this size on decode: a malformed or hostile payload must not make a
 # service allocate gigabytes (a packed VGA BEHI is 38 KB; a batch of 12 inputs ~ 3 MB).
 MAX_ARRAY_BYTES = 16 * 1024 * 1024
+# Refuse whole payloads past this before unpacking them (the largest message is one array
+# plus a few fields); every msgpack container and string is bounded by it as well.
+MAX_PAYLOAD_BYTES = MAX_ARRAY_BYTES + 64 * 1024
+# Strings quoted back in an error message (a schema name, a field path) are cut to this.
+_QUOTE_CHARS = 60
 _ALLOWED_DTYPES = frozenset({"|u1", "|i1", "<u2", "<i2", "<i4", "<i8", "<f2", "<f4", "<f8", "|b1"})
 
 
@@ -97,23 +102,38 @@ def encode(message: Message) -> bytes:
     return packed
 
 
+def _quote(value: Any) -> str:
+    """repr() of a value from a payload, cut short: a hostile name must not flood the log."""
+    text = repr(value)
+    return text if len(text) <= _QUOTE_CHARS else text[: _QUOTE_CHARS - 3] + "..."
+
+
 def decode(payload: bytes, kind: type[M]) -> M:
     """Parse msgpack bytes as message type `kind`; raise WireError naming what is wrong."""
+    if len(payload) > MAX_PAYLOAD_BYTES:
+        raise WireError(
+            f"{kind.schema_name}: payload of {len(payload)} bytes exceeds {MAX_PAYLOAD_BYTES}"
+        )
     try:
         envelope = msgpack.unpackb(payload, raw=False, strict_map_key=True)
     except Exception as error:  # msgpack raises several unrelated types on garbage
-        raise WireError(f"{kind.schema_name}: payload is not msgpack ({error})") from None
+        raise WireError(
+            f"{kind.schema_name}: payload is not msgpack ({_quote(str(error))})"
+        ) from None
     if not isinstance(envelope, dict) or set(envelope) != {"schema", "v", "body"}:
         raise WireError(f"{kind.schema_name}: payload is not a message envelope")
     if envelope["schema"] != kind.schema_name:
-        raise WireError(f"expected a {kind.schema_name} message, got {envelope['schema']!r}")
-    if envelope["v"] != kind.schema_version:
+        raise WireError(f"expected a {kind.schema_name} message, got {_quote(envelope['schema'])}")
+    # `type(...) is int`: True == 1 and 1.0 == 1 are not version 1.
+    if type(envelope["v"]) is not int or envelope["v"] != kind.schema_version:
         raise WireError(
-            f"{kind.schema_name}: schema version {envelope['v']!r}, this service speaks {kind.schema_version}"
+            f"{kind.schema_name}: schema version {_quote(envelope['v'])}, this service speaks {kind.schema_version}"
         )
     try:
         return kind.model_validate(envelope["body"])
     except ValidationError as error:
-        first = error.errors()[0]
-        where = ".".join(str(part) for part in first["loc"]) or "body"
+        first = error.errors(include_url=False, include_input=False)[0]
+        where = _quote(".".join(str(part) for part in first["loc"]) or "body").strip("'\"")
         raise WireError(f"{kind.schema_name}: {where}: {first['msg']}") from None
+    except RecursionError:  # a body nested deeper than the validator's stack
+        raise WireError(f"{kind.schema_name}: body is nested too deeply") from None

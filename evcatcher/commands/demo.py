@@ -3,6 +3,12 @@
 Starts the router and every service as separate processes (simulated camera and rail, the
 shipped model), fires N seeded shots one after the other, and prints a per-shot table and a
 summary beside the random and oracle baselines on the very same shots.
+
+A shot never hangs the demo: it waits for the judge's verdict at most `_SHOT_TIMEOUT_S`, and
+not at all once the actuate service (the judge) is gone. A lost shot says why: the verdict
+carries actuate's reason ("no command: estimate timed out: ...", "no move: refused, ..."), and
+the services whose liveliness token went away during the shot are named ("actuate gone").
+Services that die are restarted by the launcher's supervision (`--no-supervise` to stop it).
 """
 
 from __future__ import annotations
@@ -29,6 +35,8 @@ from shared.wire import Message, WireError, decode, encode
 _SHOT_TIMEOUT_S = 5.0
 # Give the rail this long to come back to the centre between shots.
 _RAIL_RETURN_TIMEOUT_S = 3.0
+# Give a service that died this long to be back (supervised) before the next shot is fired.
+_RESTART_TIMEOUT_S = 30.0
 
 
 @dataclass
@@ -40,8 +48,35 @@ class ShotLog:
     command: RailCommand | None = None
     estimate: Estimate | None = None
     result: ShotResult | None = None
+    # A hold or centre: the estimate service gave the shot up (its reason says why).
+    safe: RailCommand | None = None
     command_seen_ns: int = 0
+    fired_s: float = 0.0
+    # A service that goes away from here on counts as gone during the shot (the demo sets
+    # it before waiting for the rail and the services, so a death just before the fire
+    # counts too).
+    watch_from_s: float = 0.0
+    # Services whose liveliness token went away while the shot was in flight.
+    gone: list[str] = field(default_factory=list)
     done: threading.Event = field(default_factory=threading.Event)
+
+    def verdict(self) -> str:
+        """The result column: the judge's verdict, or why there is none."""
+        gone = ", ".join(f"{name} gone" for name in self.gone)
+        if self.result is not None:
+            quiet = self.result.caught or not gone or self.command is not None
+            return self.result.reason + ("" if quiet else f" ({gone})")
+        if "actuate" in self.gone:
+            why = "actuate gone (no verdict; the rail is not driven)"
+        elif self.truth is None and "sensor" in self.gone:
+            why = "sensor gone (the shot was not fired)"
+        elif gone:
+            why = f"no verdict ({gone})"
+        elif self.truth is None:
+            why = "the shot was never fired (no truth from the sensor)"
+        else:
+            why = f"no verdict within {_SHOT_TIMEOUT_S:.0f} s"
+        return f"lost: {why}"
 
 
 class DemoObserver:
@@ -59,6 +94,12 @@ class DemoObserver:
         self.rail: RailState | None = None
         self.rail_changed = threading.Event()
         self._lock = threading.Lock()
+        # Liveliness: the services up now, and when each last went away (monotonic s).
+        self.alive: set[str] = set()
+        self.gone_at: dict[str, float] = {}
+        self._alive_sub = session.liveliness().declare_subscriber(
+            self.keys.alive, self._on_alive, history=True
+        )
         self._subs = [
             session.declare_subscriber(self.keys.truth, self._on(ShotTruth, "truth")),
             session.declare_subscriber(self.keys.estimate, self._on(Estimate, "estimate")),
@@ -67,6 +108,50 @@ class DemoObserver:
             session.declare_subscriber(self.keys.rail_state, self._on_rail),
         ]
         self._fire = session.declare_publisher(self.keys.fire)
+
+    def _on_alive(self, sample: Any) -> None:
+        import zenoh
+
+        # evcatcher/<rig>/alive/<service>/<host>
+        parts = str(sample.key_expr).split("/")
+        if len(parts) < 5:
+            return
+        service = parts[3]
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.alive.add(service)
+            else:
+                self.alive.discard(service)
+                self.gone_at[service] = time.monotonic()
+
+    def gone_since(self, t_s: float) -> list[str]:
+        """Services that went away after monotonic time t_s (in order of going)."""
+        with self._lock:
+            gone = [(at, name) for name, at in self.gone_at.items() if at >= t_s]
+        return [name for _, name in sorted(gone)]
+
+    def wait_alive(self, services: set[str], timeout_s: float) -> set[str]:
+        """Wait until every one of `services` has a liveliness token; the missing ones."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            with self._lock:
+                missing = services - self.alive
+            if not missing or time.monotonic() >= deadline:
+                return missing
+            time.sleep(0.05)  # tokens arrive on zenoh's thread; this only polls their set
+
+    def wait_shot(self, log: ShotLog, timeout_s: float) -> bool:
+        """Wait for the shot's verdict; give up at once when the judge (actuate) is gone,
+        or when the sensor is gone and the shot, a second after the fire, never started."""
+        deadline = log.fired_s + timeout_s
+        since = log.watch_from_s or log.fired_s
+        while not log.done.wait(min(0.1, max(0.0, deadline - time.monotonic()))):
+            gone = self.gone_since(since)
+            unfired = log.truth is None and time.monotonic() > log.fired_s + 1.0
+            if time.monotonic() >= deadline or "actuate" in gone or (unfired and "sensor" in gone):
+                break
+        log.gone = self.gone_since(since)
+        return log.done.is_set()
 
     def shot(self, shot_id: int) -> ShotLog:
         with self._lock:
@@ -83,6 +168,9 @@ class DemoObserver:
             if slot == "estimate" and not message.committed:
                 return
             log = self.shot(message.shot_id)
+            if slot == "command" and message.kind != "catch":
+                log.safe = message
+                return
             setattr(log, slot, message)
             if slot == "command":
                 log.command_seen_ns = now_ns()
@@ -98,8 +186,10 @@ class DemoObserver:
             return
         self.rail_changed.set()
 
-    def fire(self, shot_id: int, seed: int) -> ShotLog:
+    def fire(self, shot_id: int, seed: int, *, watch_from_s: float = 0.0) -> ShotLog:
         log = self.shot(shot_id)
+        log.fired_s = time.monotonic()
+        log.watch_from_s = watch_from_s
         self._fire.put(encode(FireShot(shot_id=shot_id, seed=seed)))
         return log
 
@@ -107,7 +197,7 @@ class DemoObserver:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             rail = self.rail
-            if rail is not None and not rail.moving and abs(rail.x_m) < 1e-6:
+            if rail is not None and not rail.moving and not rail.halted and abs(rail.x_m) < 1e-6:
                 return True
             self.rail_changed.clear()
             self.rail_changed.wait(0.05)
@@ -137,7 +227,7 @@ def _table(logs: list[ShotLog]) -> str:
             if command
             else "     -"
         )
-        verdict = result.reason if result else "lost: no verdict (a service stopped?)"
+        verdict = log.verdict()
         rows.append(f"{log.shot_id:4d} {speed} {true_x} {est} {error} {rail} {latency}  {verdict}")
     return "\n".join(rows)
 
@@ -185,6 +275,12 @@ def _summary(logs: list[ShotLog], config: RigConfig, *, seed: int) -> str:
     lost = n - sum(1 for log in logs if log.result)
     if lost:
         lines.append(f"lost shots (no verdict): {lost}")
+    faults = [log for log in logs if log.gone]
+    if faults:
+        lines.append(
+            "services gone during a shot: "
+            + ", ".join(f"shot {log.shot_id}: {', '.join(log.gone)}" for log in faults)
+        )
     return "\n".join(lines)
 
 
@@ -222,15 +318,20 @@ def run(args: argparse.Namespace) -> int:
         services=services,
         extra_args=extra,
         log_dir=args.logs,
+        supervise=args.supervise,
     ) as host:
         assert host.router is not None
         observer = DemoObserver(host.router, config)
         logs = []
         for shot_id in tqdm(range(args.shots), desc="shots", unit="shot", file=sys.stderr):
+            watch_from_s = time.monotonic()
             if not observer.wait_rail_home(_RAIL_RETURN_TIMEOUT_S):
                 print(f"shot {shot_id}: the rail did not return to the centre", file=sys.stderr)
-            log = observer.fire(shot_id, args.seed)
-            log.done.wait(_SHOT_TIMEOUT_S)
+            missing = observer.wait_alive(set(services), _RESTART_TIMEOUT_S)
+            if missing:
+                print(f"shot {shot_id}: {', '.join(sorted(missing))} not up", file=sys.stderr)
+            log = observer.fire(shot_id, args.seed, watch_from_s=watch_from_s)
+            observer.wait_shot(log, _SHOT_TIMEOUT_S)
             logs.append(log)
     print(_table(logs))
     print()
@@ -263,5 +364,11 @@ def register(parser: argparse.ArgumentParser) -> None:
         type=Path,
         default=Path("runs/demo-logs"),
         help="service logs (default runs/demo-logs)",
+    )
+    parser.add_argument(
+        "--supervise",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="restart a service that dies during the run (default on)",
     )
     parser.set_defaults(run=run)

@@ -3,21 +3,39 @@
 With the simulated rail it also judges each shot: the simulator publishes the truth of a shot
 on the sim key, and once the ball has crossed the rail plane the judge reads the simulated
 carriage position at that instant. The rig clock is the host's wall clock in microseconds.
+
+It is also where the rail's safety rules live (docs/safety.md): a command is refused when it
+is older than `actuate.max_command_age_s`, when its target is beyond the rail's reach (soft
+limit + the net's width), while the rail is halted by an e-stop, or while the watchdog is
+tripped (the estimate service's heartbeat was seen, then went silent for
+`actuate.watchdog_s`). A refused command never moves the carriage; a target inside the
+reach goes to the nearest position record inside the soft limits.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
+import math
 import threading
+import time
 from typing import Any
 
 import numpy as np
 
+from services.actuate.drivers import Rail, make_rail
 from services.actuate.judge import judge_shot
 from services.actuate.sim_rail import RailBusyError, SimRail
-from shared.config import RigConfig
-from shared.messages import RailCommand, RailState, ShotResult, ShotTruth
+from shared.config import ConfigError, RigConfig
+from shared.messages import (
+    EStop,
+    Heartbeat,
+    RailCommand,
+    RailState,
+    ShotResult,
+    ShotTruth,
+)
 from shared.runtime import ServiceRuntime
 from shared.session import now_ns
 from shared.wire import encode
@@ -26,6 +44,14 @@ log = logging.getLogger("evcatcher.actuate")
 
 # Judge a shot this long after the ball crossed the rail plane (lets late state settle).
 _JUDGE_DELAY_S = 0.005
+# Per-shot bookkeeping (commands, refusals, truths) kept for at most this many shots: a shot
+# whose truth never comes (no simulator on a real rig) must not grow memory.
+_SHOTS_KEPT = 64
+
+
+def _trim(table: dict[int, Any]) -> None:
+    for shot_id in sorted(table)[:-_SHOTS_KEPT]:
+        del table[shot_id]
 
 
 class ActuateService:
@@ -37,68 +63,256 @@ class ActuateService:
         keys = runtime.keys
         self.settings = config.actuate
         self.ball = config.ball
-        self.rail = SimRail(config.rail)
+        self.rail: Rail = make_rail(config)
         self.records = self.rail.records
+        self.soft_limit_m = self.settings.soft_limit_m or config.rail.half_span_m
+        if self.soft_limit_m > config.rail.half_span_m:
+            raise ConfigError(
+                f"actuate.soft_limit_m ({self.soft_limit_m} m) is beyond the rail's "
+                f"rail.half_span_m ({config.rail.half_span_m} m)"
+            )
+        if 2 * config.estimate.heartbeat_period_s > self.settings.watchdog_s:
+            raise ConfigError(
+                f"actuate.watchdog_s ({self.settings.watchdog_s} s) must be at least two "
+                f"estimate.heartbeat_period_s ({config.estimate.heartbeat_period_s} s)"
+            )
+        # A target this far out is bad data, not a ball the end record might still catch
+        # (the estimates of caught shots reach ~0.48 m at the 0.30 m record): refused.
+        self.reach_m = self.soft_limit_m + config.rail.net_width_m
+        self._allowed = np.flatnonzero(np.abs(self.records.targets_m) <= self.soft_limit_m + 1e-9)
+        if self._allowed.size == 0:
+            raise ConfigError(f"actuate.soft_limit_m ({self.soft_limit_m} m) leaves no record")
         self._lock = threading.Lock()
         self._truths: dict[int, ShotTruth] = {}
         self._commands: dict[int, RailCommand] = {}
+        self._safe: dict[int, RailCommand] = {}
+        self._refused: dict[int, str] = {}
         self._moving_shot = -1
         self._next_state_s = 0.0
+        # The watchdog: armed by the first heartbeat; tripped while it is silent.
+        self._last_heartbeat_s: float | None = None
+        self._heartbeat_from = ""
+        self._tripped_s: float | None = None
+        # Why the rail is halted: "estop", "watchdog" (released when the set empties).
+        self._halted_by: set[str] = set()
         self._state_pub = runtime.publisher(keys.rail_state, express=False)
         self._result_pub = runtime.publisher(keys.result)
         runtime.subscribe(keys.rail_command, RailCommand, self.on_command)
         runtime.subscribe(keys.truth, ShotTruth, self.on_truth)
+        runtime.subscribe(keys.heartbeat, Heartbeat, self.on_heartbeat)
+        runtime.subscribe(keys.estop, EStop, self.on_estop)
         self._table = encode(self.records.table())
         self._queryable = runtime.session.declare_queryable(keys.rail_table, self._on_query)
 
     def _on_query(self, query: Any) -> None:
         query.reply(self.runtime.keys.rail_table, self._table)
 
+    # -- commands -----------------------------------------------------------------------
+    def _refuse(self, command: RailCommand, why: str) -> None:
+        self.runtime.count("dropped", self.runtime.keys.rail_command)
+        with self._lock:
+            self._refused[command.shot_id] = why
+            _trim(self._refused)
+        log.warning("shot %d: refused a command: %s", command.shot_id, why)
+
+    def _record_for(self, target_x_m: float) -> int:
+        """The nearest record inside the soft limits."""
+        clipped = float(np.clip(target_x_m, -self.soft_limit_m, self.soft_limit_m))
+        targets = self.records.targets_m[self._allowed]
+        return int(self._allowed[int(np.argmin(np.abs(targets - clipped)))])
+
     def on_command(self, command: RailCommand) -> None:
         received_ns = now_ns()
         age_s = (received_ns - command.issued_ns) / 1e9
-        key = self.runtime.keys.rail_command
         if command.stamps.command_ns:
             self.runtime.record_latency(
                 "command->actuate", (received_ns - command.stamps.command_ns) / 1e6
             )
         if age_s > self.settings.max_command_age_s:
-            self.runtime.count("dropped", key)
-            log.warning(
-                "shot %d: refused a command %.0f ms old (limit %.0f ms)",
-                command.shot_id,
-                age_s * 1e3,
-                self.settings.max_command_age_s * 1e3,
+            self._refuse(
+                command,
+                f"stale: {age_s * 1e3:.0f} ms old "
+                f"(limit {self.settings.max_command_age_s * 1e3:.0f} ms)",
             )
             return
         if command.kind != "catch":
-            log.info(
-                "shot %d: %s command (%s): holding", command.shot_id, command.kind, command.reason
+            self._on_safe_command(command, received_ns / 1e9)
+            return
+        with self._lock:
+            tripped, halted_by = self._tripped_s is not None, sorted(self._halted_by)
+        if tripped:
+            self._refuse(command, "watchdog tripped: no heartbeat from the estimate service")
+            return
+        if halted_by:
+            self._refuse(command, f"rail halted ({', '.join(halted_by)})")
+            return
+        if not math.isfinite(command.target_x_m) or abs(command.target_x_m) > self.reach_m:
+            self._refuse(
+                command,
+                f"target {command.target_x_m * 1e3:.0f} mm is beyond the rail's reach "
+                f"(+-{self.reach_m * 1e3:.0f} mm: soft limit + the net's width)",
             )
             return
-        index = self.records.index_for(command.target_x_m)
+        index = self._record_for(command.target_x_m)
+        record_x_m = self.records.target_m(index)
+        # Belt and braces: whatever picked the record, the carriage never leaves the limits.
+        assert abs(record_x_m) <= self.soft_limit_m + 1e-9
         with self._lock:
             try:
                 self.rail.command(index, received_ns / 1e9)
             except RailBusyError as error:
-                self.runtime.count("dropped", key)
-                log.warning("shot %d: refused: %s", command.shot_id, error)
-                return
-            self._commands[command.shot_id] = command
-            self._moving_shot = command.shot_id
+                busy = str(error)
+            else:
+                busy = ""
+                self._commands[command.shot_id] = command
+                _trim(self._commands)
+                self._moving_shot = command.shot_id
+        if busy:
+            self._refuse(command, busy)
+            return
         log.info(
             "shot %d: moving to record %d (%.0f mm) for an estimate of %.0f mm",
             command.shot_id,
             index,
-            self.records.target_m(index) * 1e3,
+            record_x_m * 1e3,
             command.target_x_m * 1e3,
         )
 
+    def _on_safe_command(self, command: RailCommand, now_s: float) -> None:
+        """A hold or centre from the estimate service: it gave the shot up."""
+        with self._lock:
+            self._safe[command.shot_id] = command
+            _trim(self._safe)
+            if command.kind == "centre" and isinstance(self.rail, SimRail):
+                # Mid-move it cannot: the move ends at its record and returns as planned.
+                with contextlib.suppress(RailBusyError):
+                    self.rail.return_to_centre(now_s)
+        log.warning(
+            "shot %d: %s command from the estimate service (%s)",
+            command.shot_id,
+            command.kind,
+            command.reason,
+        )
+
+    # -- halts: e-stop and watchdog -----------------------------------------------------
+    def _halt(self, cause: str, now_s: float) -> None:
+        """Under the lock: halt the rail for `cause` (several causes hold one halt)."""
+        self._halted_by.add(cause)
+        self.rail.halt(now_s)
+        self._next_state_s = 0.0
+
+    def _unhalt(self, cause: str, now_s: float) -> bool:
+        """Under the lock: drop `cause`; release the rail when no cause is left."""
+        self._halted_by.discard(cause)
+        if self._halted_by or not self.rail.halted:
+            return False
+        self.rail.release(now_s)
+        self._next_state_s = 0.0
+        return True
+
+    def on_estop(self, estop: EStop) -> None:
+        now_s = now_ns() / 1e9
+        with self._lock:
+            was_estopped = "estop" in self._halted_by
+            if estop.release:
+                released = self._unhalt("estop", now_s)
+                left = sorted(self._halted_by)
+            else:
+                self._halt("estop", now_s)
+        if not estop.release:
+            if not was_estopped:  # the CLI repeats its e-stop until confirmed: log it once
+                log.error("E-STOP from %s (%s): rail halted", estop.sender, estop.reason)
+        elif released:
+            log.warning(
+                "e-stop released by %s (%s): back to the centre", estop.sender, estop.reason
+            )
+        elif left:
+            log.warning(
+                "e-stop released by %s, but the rail stays halted (%s)",
+                estop.sender,
+                ", ".join(left),
+            )
+
+    def on_heartbeat(self, heartbeat: Heartbeat) -> None:
+        now = time.monotonic()
+        with self._lock:
+            first = self._last_heartbeat_s is None
+            self._last_heartbeat_s = now
+            self._heartbeat_from = heartbeat.sender
+            tripped_s = self._tripped_s
+            if tripped_s is not None:
+                self._tripped_s = None
+                if self.settings.safe_action == "hold":
+                    self._unhalt("watchdog", now_ns() / 1e9)
+        if first:
+            log.info("watchdog armed: heartbeat from %s", heartbeat.sender)
+        if tripped_s is not None:
+            log.warning(
+                "watchdog: heartbeat from %s again after %.1f s: commands accepted",
+                heartbeat.sender,
+                now - tripped_s,
+            )
+
+    def _watch(self) -> None:
+        now = time.monotonic()
+        with self._lock:
+            last = self._last_heartbeat_s
+            if last is None or self._tripped_s is not None:
+                return
+            silent_s = now - last
+            if silent_s <= self.settings.watchdog_s:
+                return
+            self._tripped_s = now
+            now_s = now_ns() / 1e9
+            self._halt("watchdog", now_s)
+            if self.settings.safe_action == "centre":
+                self._unhalt("watchdog", now_s)
+            sender = self._heartbeat_from
+        log.error(
+            "watchdog: no heartbeat from %s for %.0f ms (limit %.0f ms): %s, commands refused",
+            sender,
+            silent_s * 1e3,
+            self.settings.watchdog_s * 1e3,
+            "holding the carriage where it is"
+            if self.settings.safe_action == "hold"
+            else "back to the centre",
+        )
+
+    def _silence(self) -> str:
+        """Under the lock: what the watchdog knows, for a shot that got no command."""
+        if self._last_heartbeat_s is None:
+            return ""
+        silent_s = time.monotonic() - self._last_heartbeat_s
+        if self._tripped_s is None and silent_s < self.settings.watchdog_s / 2:
+            return ""
+        return f": no heartbeat from the estimate service for {silent_s * 1e3:.0f} ms"
+
+    # -- judge and state ----------------------------------------------------------------
     def on_truth(self, truth: ShotTruth) -> None:
         with self._lock:
             self._truths[truth.shot_id] = truth
+            _trim(self._truths)
+
+    def _reason(self, shot_id: int, verdict: str) -> tuple[RailCommand | None, str]:
+        """Under the lock: the command a shot got, and the verdict with why it moved or not."""
+        command = self._commands.pop(shot_id, None)
+        safe = self._safe.pop(shot_id, None)
+        refused = self._refused.pop(shot_id, None)
+        if command is not None:
+            return command, verdict
+        if safe is not None:
+            return None, f"no command: {safe.reason} ({safe.kind}); {verdict}"
+        if refused is not None:
+            return None, f"no move: refused, {refused}; {verdict}"
+        if self._halted_by:
+            causes = ", ".join(sorted(self._halted_by))
+            return None, f"no command: rail halted ({causes}){self._silence()}; {verdict}"
+        return None, f"no command{self._silence()}; {verdict}"
 
     def _judge_due(self, now_s: float) -> None:
+        rail = self.rail
+        if not isinstance(rail, SimRail):
+            return  # only the simulated rail knows where a simulated ball went
         with self._lock:
             due = [t for t in self._truths.values() if t.impact_us / 1e6 + _JUDGE_DELAY_S <= now_s]
             for truth in due:
@@ -107,24 +321,22 @@ class ActuateService:
             impact = np.array([truth.impact_x_m, 0.0, truth.impact_z_m])
             with self._lock:
                 verdict = judge_shot(
-                    rail=self.rail,
+                    rail=rail,
                     ball_impact_m=impact,
                     impact_t_s=truth.impact_us / 1e6,
                     ball=self.ball,
                 )
-                command = self._commands.pop(truth.shot_id, None)
+                command, reason = self._reason(truth.shot_id, verdict.reason)
             target = (
                 None
                 if command is None
-                else self.records.target_m(self.records.index_for(command.target_x_m))
+                else self.records.target_m(self._record_for(command.target_x_m))
             )
             self._result_pub.put(
                 ShotResult(
                     shot_id=truth.shot_id,
                     caught=verdict.caught,
-                    reason=verdict.reason
-                    if command is not None
-                    else f"no command; {verdict.reason}",
+                    reason=reason[:200],
                     carriage_x_m=verdict.carriage_x_m,
                     impact_x_m=truth.impact_x_m,
                     target_x_m=target,
@@ -136,10 +348,11 @@ class ActuateService:
         with self._lock:
             pos, vel, _ = self.rail.state_at(np.array([now_s]))
             moving = bool(abs(vel[0]) > 1e-6)
-        rate = self.settings.state_rate_hz if moving else min(10.0, self.settings.state_rate_hz)
-        if now_s < self._next_state_s:
-            return
-        self._next_state_s = now_s + 1.0 / rate
+            halted = self.rail.halted
+            if now_s < self._next_state_s:
+                return
+            rate = self.settings.state_rate_hz if moving else min(10.0, self.settings.state_rate_hz)
+            self._next_state_s = now_s + 1.0 / rate
         self._state_pub.put(
             RailState(
                 t_us=int(now_s * 1e6),
@@ -147,11 +360,13 @@ class ActuateService:
                 v_mps=float(vel[0]),
                 moving=moving,
                 shot_id=self._moving_shot,
+                halted=halted,
             )
         )
 
     def tick(self) -> None:
         now_s = now_ns() / 1e9
+        self._watch()
         self._judge_due(now_s)
         self._publish_state(now_s)
 

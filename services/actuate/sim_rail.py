@@ -5,6 +5,10 @@ It behaves as the paper's Festo axis: a shot is one index, sent once; the carria
 back to the centre `return_delay_s` after it arrived (or when told to, once it has
 arrived). It takes no new command until it is back at rest at the centre, because every
 record's move is planned from the centre. Times are seconds on the rig clock.
+
+`halt(t_s)` (the e-stop, the actuator's watchdog) cuts whatever the carriage is doing: it
+brakes at once with the planner's limits to the nearest stop, holds there and refuses every
+command until `release(t_s)`, which brings it back to the centre.
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from services.actuate.planner import FloatArray, RailMove, plan_move
+from services.actuate.planner import FloatArray, PlanError, RailLimits, RailMove, plan_move
 from services.actuate.records import PositionRecords
 from shared.config import RailSettings
 from shared.errors import EvcatcherError
@@ -27,6 +31,10 @@ SHOT_HISTORY = 8
 
 class RailBusyError(EvcatcherError):
     """A command came while the rail was still busy with the previous shot."""
+
+
+class RailHaltedError(RailBusyError):
+    """A command came while the rail was halted (e-stop or watchdog) and not yet released."""
 
 
 @dataclass(frozen=True)
@@ -41,6 +49,8 @@ class RailShot:
     move: RailMove
     return_t_s: float
     return_move: RailMove
+    # A halt took the carriage over from here on (inf: never).
+    cut_t_s: float = math.inf
 
     @property
     def arrive_t_s(self) -> float:
@@ -49,14 +59,64 @@ class RailShot:
 
     @property
     def done_t_s(self) -> float:
-        """When the carriage is back at rest at the centre."""
-        return self.return_t_s + self.return_move.duration_s
+        """When the carriage is back at rest at the centre (or a halt took over)."""
+        return min(self.return_t_s + self.return_move.duration_s, self.cut_t_s)
+
+
+@dataclass(frozen=True)
+class RailHalt:
+    """A halt: brake from the state at t_s to rest at x_m, hold, and after the release go
+    back to the centre."""
+
+    t_s: float
+    x_m: float
+    brake: RailMove
+    release_t_s: float = math.inf
+    return_move: RailMove | None = None
+    # A later halt took over from here (a halt during the return to the centre).
+    cut_t_s: float = math.inf
+
+    @property
+    def stop_t_s(self) -> float:
+        """When the carriage comes to rest after braking."""
+        return self.t_s + self.brake.duration_s
+
+    @property
+    def done_t_s(self) -> float:
+        """When the carriage is back at rest at the centre (inf until released)."""
+        if self.return_move is None:
+            return self.cut_t_s
+        return min(self.release_t_s + self.return_move.duration_s, self.cut_t_s)
 
 
 def _check_time(t_s: float) -> float:
     if not math.isfinite(t_s):
         raise EvcatcherError(f"rail command time must be finite, got {t_s}")
     return float(t_s)
+
+
+def _stopping_point(x_m: float, v_mps: float, a_mps2: float, *, limits: RailLimits) -> float:
+    """Where the time-optimal jerk-limited stop from (x, v, a) comes to rest (ruckig's
+    velocity interface), clipped to the soft limits (plan_move then checks the plan)."""
+    if abs(v_mps) < 1e-12 and abs(a_mps2) < 1e-12:
+        return x_m
+    from ruckig import ControlInterface, InputParameter, Result, Ruckig, Trajectory
+
+    inp = InputParameter(1)
+    inp.control_interface = ControlInterface.Velocity
+    inp.current_position = [x_m]
+    inp.current_velocity = [v_mps]
+    inp.current_acceleration = [a_mps2]
+    inp.target_velocity = [0.0]
+    inp.target_acceleration = [0.0]
+    inp.max_velocity = [limits.max_velocity_mps]
+    inp.max_acceleration = [limits.max_acceleration_mps2]
+    inp.max_jerk = [limits.max_jerk_mps3]
+    trajectory = Trajectory(1)
+    if Ruckig(1).calculate(inp, trajectory) not in (Result.Working, Result.Finished):
+        raise PlanError(f"ruckig found no stop from {x_m:.4f} m at {v_mps:.3f} m/s")
+    stop_x_m = float(trajectory.at_time(trajectory.duration)[0][0])
+    return float(np.clip(stop_x_m, -limits.half_span_m, limits.half_span_m))
 
 
 class SimRail:
@@ -66,6 +126,7 @@ class SimRail:
         self._settings = settings
         self._records = records if records is not None else PositionRecords(settings)
         self._shots: list[RailShot] = []
+        self._halts: list[RailHalt] = []
 
     @property
     def settings(self) -> RailSettings:
@@ -84,12 +145,78 @@ class SimRail:
 
     @property
     def busy_until_s(self) -> float:
-        """When the rail is next back at rest at the centre (-inf if never commanded)."""
-        return self._shots[-1].done_t_s if self._shots else -math.inf
+        """When the rail is next back at rest at the centre (-inf if never commanded, inf
+        while halted)."""
+        ends = [s.done_t_s for s in self._shots[-1:]] + [h.done_t_s for h in self._halts[-1:]]
+        return max(ends, default=-math.inf)
+
+    @property
+    def halts(self) -> tuple[RailHalt, ...]:
+        """The latest halts (at most SHOT_HISTORY), in time order."""
+        return tuple(self._halts)
+
+    @property
+    def halted(self) -> bool:
+        """True from a halt until its release."""
+        return bool(self._halts) and math.isinf(self._halts[-1].release_t_s)
 
     def reset(self) -> None:
-        """Forget every shot: the carriage is at rest at the centre at all times."""
+        """Forget every shot and halt: the carriage is at rest at the centre at all times."""
         self._shots.clear()
+        self._halts.clear()
+
+    def halt(self, t_s: float) -> RailHalt:
+        """Stop the carriage at t_s: brake at once with the planner's limits, then hold.
+
+        Every command is refused (RailHaltedError) until `release`. A second halt while
+        halted changes nothing. Where no braking plan stays inside the soft limits (it
+        cannot happen with moves planned inside them, but a limit is a limit), the
+        carriage finishes its move to the target and holds there.
+        """
+        t_s = _check_time(t_s)
+        if self.halted:
+            return self._halts[-1]
+        pos, vel, acc = self.state_at(np.array([t_s]))
+        x_m, v_mps, a_mps2 = float(pos[0]), float(vel[0]), float(acc[0])
+        halt_t_s = t_s
+        try:
+            stop_x_m = _stopping_point(x_m, v_mps, a_mps2, limits=self._records.limits)
+            brake = plan_move(
+                x_m, stop_x_m, limits=self._records.limits, start_v_mps=v_mps, start_a_mps2=a_mps2
+            )
+        except PlanError:
+            last = self._shots[-1]
+            halt_t_s = max(t_s, last.arrive_t_s)
+            brake = plan_move(last.target_x_m, last.target_x_m, limits=self._records.limits)
+        # Whatever ran at t_s (a shot, or the return after an earlier halt) ends here.
+        if self._shots and self._shots[-1].done_t_s > halt_t_s:
+            self._shots[-1] = dataclasses.replace(self._shots[-1], cut_t_s=halt_t_s)
+        if self._halts and self._halts[-1].done_t_s > halt_t_s:
+            self._halts[-1] = dataclasses.replace(self._halts[-1], cut_t_s=halt_t_s)
+        halt = RailHalt(t_s=halt_t_s, x_m=brake.target_x_m, brake=brake)
+        self._halts.append(halt)
+        del self._halts[:-SHOT_HISTORY]
+        return halt
+
+    def release(self, t_s: float) -> RailHalt | None:
+        """Lift the halt at t_s: the carriage goes back to the centre (command_latency_s
+        later, and not before it has stopped) and takes commands once there. A no-op when
+        not halted (returns None)."""
+        t_s = _check_time(t_s)
+        if not self.halted:
+            return None
+        halt = self._halts[-1]
+        if t_s < halt.t_s:
+            raise EvcatcherError(
+                f"release at t={t_s:.6f} s is earlier than the halt at t={halt.t_s:.6f} s"
+            )
+        released = dataclasses.replace(
+            halt,
+            release_t_s=max(t_s + self._settings.command_latency_s, halt.stop_t_s),
+            return_move=plan_move(halt.x_m, 0.0, limits=self._records.limits),
+        )
+        self._halts[-1] = released
+        return released
 
     def command(self, index: int, t_s: float) -> RailShot:
         """Send record `index` at time t_s; the move starts command_latency_s later.
@@ -100,6 +227,16 @@ class SimRail:
         """
         t_s = _check_time(t_s)
         move = self._records.move(index)
+        if self.halted:
+            raise RailHaltedError(
+                f"rail halted since t={self._halts[-1].t_s:.6f} s: commands are refused "
+                "until it is released"
+            )
+        if self._halts and t_s < self._halts[-1].done_t_s:
+            raise RailBusyError(
+                f"rail busy at t={t_s:.6f} s: back at the centre after the halt only at "
+                f"t={self._halts[-1].done_t_s:.6f} s"
+            )
         if self._shots:
             last = self._shots[-1]
             if t_s < last.command_t_s:
@@ -141,6 +278,8 @@ class SimRail:
         if not self._shots:
             return
         last = self._shots[-1]
+        if self._halts and self._halts[-1].t_s >= last.command_t_s:
+            return  # a halt took over: its release is what brings the carriage back
         if t_s < last.command_t_s:
             raise EvcatcherError(
                 f"return command at t={t_s:.6f} s is earlier than the shot's command "
@@ -169,15 +308,30 @@ class SimRail:
         # back at the centre. The phase boundaries are tested on the rig clock so that
         # "at arrive_t_s" is exactly at the target despite rounding in the move's time.
         for shot in self._shots:
-            going = (t >= shot.start_t_s) & (t < shot.arrive_t_s)
+            live = t < shot.cut_t_s
+            going = (t >= shot.start_t_s) & (t < shot.arrive_t_s) & live
             if going.any():
                 p, v, a = shot.move.state_at(t[going] - shot.start_t_s)
                 pos[going], vel[going], acc[going] = p, v, a
-            pos[(t >= shot.arrive_t_s) & (t < shot.return_t_s)] = shot.target_x_m
+            pos[(t >= shot.arrive_t_s) & (t < shot.return_t_s) & live] = shot.target_x_m
             back = (t >= shot.return_t_s) & (t < shot.done_t_s)
             if back.any():
                 p, v, a = shot.return_move.state_at(t[back] - shot.return_t_s)
                 pos[back], vel[back], acc[back] = p, v, a
+        # A halt owns the samples from its start until the carriage is back at the centre.
+        for halt in self._halts:
+            live = t < halt.cut_t_s
+            braking = (t >= halt.t_s) & (t < halt.stop_t_s) & live
+            if braking.any():
+                p, v, a = halt.brake.state_at(t[braking] - halt.t_s)
+                pos[braking], vel[braking], acc[braking] = p, v, a
+            held = (t >= halt.stop_t_s) & (t < halt.release_t_s) & live
+            pos[held], vel[held], acc[held] = halt.x_m, 0.0, 0.0
+            if halt.return_move is not None:
+                back = (t >= halt.release_t_s) & (t < halt.done_t_s)
+                if back.any():
+                    p, v, a = halt.return_move.state_at(t[back] - halt.release_t_s)
+                    pos[back], vel[back], acc[back] = p, v, a
         return pos, vel, acc
 
     def position_at(self, t_s: npt.ArrayLike) -> FloatArray:

@@ -23,10 +23,16 @@ estimator works in time since the shot opened (the trigger, else the first predi
 which keeps its sums well conditioned. In `on_prediction` the prediction's own time stands
 for "now": `margin_s` covers the inference latency between the two.
 
+With the rail's reach given (`RailReach`, from `rail` in the configuration), a decision
+whose impact estimate lies beyond what the net can cover at the end of the rail is refused
+(the shot is abandoned, counted in `n_out_of_reach`: no command comes from an estimate that
+absurd), and a catchable one beyond the rail's span is clipped to the span.
+
 A shot commits at most once. After the commit, predictions are ignored until `reset()` or
 a new trigger (a trigger always opens a new shot). A shot that is still open `timeout_s`
-after it opened is dropped (counted in `n_abandoned`), as is one whose predictions give no
-estimate at the hardware count; the policy then waits for the next shot.
+after it opened is dropped (counted in `n_abandoned`), as is one opened more than `timeout_s`
+ahead of the clock `on_tick` reads, and one whose predictions give no estimate at the
+hardware count; the policy then waits for the next shot.
 """
 
 from __future__ import annotations
@@ -40,7 +46,7 @@ from typing import ClassVar, Literal, Protocol
 import numpy as np
 
 from services.estimate.wls import EstimateError, ImpactEstimate, OnlineImpactEstimator
-from shared.config import ConfigError, EstimateSettings, RigConfig
+from shared.config import ConfigError, EstimateSettings, RailSettings, RigConfig
 from shared.messages import RailTable
 
 ShotState = Literal["idle", "open", "committed"]
@@ -87,6 +93,23 @@ class Decision:
     t_std_s: float
 
 
+@dataclass(frozen=True, slots=True)
+class RailReach:
+    """How far the rail's carriage travels from the centre, and how wide its net is."""
+
+    half_span_m: float
+    net_width_m: float
+
+    @classmethod
+    def of(cls, rail: RailSettings) -> RailReach:
+        return cls(half_span_m=rail.half_span_m, net_width_m=rail.net_width_m)
+
+    @property
+    def catchable_m(self) -> float:
+        """The farthest |x| the net covers with the carriage at the end of the rail."""
+        return self.half_span_m + self.net_width_m / 2
+
+
 class TriggerPolicy(Protocol):
     """What the estimate service drives: events in, at most one Decision per shot out."""
 
@@ -107,11 +130,13 @@ class _ShotPolicy(ABC):
     # Whether a prediction with no trigger before it opens a shot.
     _opens_on_prediction: ClassVar[bool] = True
 
-    def __init__(self, settings: EstimateSettings) -> None:
+    def __init__(self, settings: EstimateSettings, *, reach: RailReach | None = None) -> None:
         self._settings = settings
+        self._reach = reach
         self._estimator = OnlineImpactEstimator(weighted=settings.weighted)
         self._n_ignored = 0
         self._n_abandoned = 0
+        self._n_out_of_reach = 0
         self.reset()
 
     def reset(self) -> None:
@@ -139,6 +164,11 @@ class _ShotPolicy(ABC):
     def n_rejected(self) -> int:
         """Predictions of the current shot the estimator rejected (non-finite, sigma <= 0)."""
         return self._estimator.n_rejected
+
+    @property
+    def n_out_of_reach(self) -> int:
+        """Decisions refused because the estimate lay beyond the net's reach (or not finite)."""
+        return self._n_out_of_reach
 
     @property
     def n_abandoned(self) -> int:
@@ -169,6 +199,10 @@ class _ShotPolicy(ABC):
     def on_tick(self, now_s: float) -> Decision | None:
         """Let time pass to now_s (deadlines, timeouts); the Decision if one is due."""
         self._expire(now_s)
+        if self._state == "open" and self._origin_s - now_s >= self._settings.timeout_s:
+            # A trigger stamped further ahead than a shot may last (a bad clock, a forged
+            # message) would never time out and would hold off every shot until the next one.
+            self._abandon()
         if self._state != "open":
             return None
         return self._after_tick(now_s)
@@ -206,10 +240,19 @@ class _ShotPolicy(ABC):
         except EstimateError:
             return None
 
-    def _commit(self, estimate: ImpactEstimate, now_s: float, reason: Reason) -> Decision:
+    def _commit(self, estimate: ImpactEstimate, now_s: float, reason: Reason) -> Decision | None:
+        x_m = estimate.x_impact_m
+        if self._reach is not None:
+            # `not <=` also refuses NaN. Beyond the net's reach the ball cannot be caught and
+            # the predictions are suspect: moving would only leave the centre for nothing.
+            if not abs(x_m) <= self._reach.catchable_m:
+                self._n_out_of_reach += 1
+                self._abandon()
+                return None
+            x_m = min(max(x_m, -self._reach.half_span_m), self._reach.half_span_m)
         self._state = "committed"
         return Decision(
-            x_impact_m=estimate.x_impact_m,
+            x_impact_m=x_m,
             t_impact_s=self._origin_s + estimate.t_impact_s,
             commit_time_s=now_s,
             reason=reason,
@@ -228,14 +271,16 @@ class HardwarePolicy(_ShotPolicy):
 
     _opens_on_prediction: ClassVar[bool] = False
 
-    def __init__(self, settings: EstimateSettings, *, behi_count: int) -> None:
+    def __init__(
+        self, settings: EstimateSettings, *, behi_count: int, reach: RailReach | None = None
+    ) -> None:
         if behi_count < 2:
             raise ConfigError(
                 f"behi.count is {behi_count}; the hardware trigger mode needs at least 2 "
                 "BEHIs per shot to fit the ball's line"
             )
         self._behi_count = behi_count
-        super().__init__(settings)
+        super().__init__(settings, reach=reach)
 
     def _after_prediction(self, pred: PredictionLike, *, accepted: bool) -> Decision | None:
         if self._n_received < self._behi_count:
@@ -270,10 +315,14 @@ class ConfidencePolicy(_ShotPolicy):
     """
 
     def __init__(
-        self, settings: EstimateSettings, *, rail_move_s: Callable[[float], float]
+        self,
+        settings: EstimateSettings,
+        *,
+        rail_move_s: Callable[[float], float],
+        reach: RailReach | None = None,
     ) -> None:
         self._rail_move_s = rail_move_s
-        super().__init__(settings)
+        super().__init__(settings, reach=reach)
 
     def reset(self) -> None:
         super().reset()
@@ -332,12 +381,14 @@ def rail_move_time(table: RailTable) -> Callable[[float], float]:
 def make_policy(
     config: RigConfig, *, rail_move_s: Callable[[float], float] | None = None
 ) -> TriggerPolicy:
-    """The policy config.estimate.mode names; the confidence mode needs rail_move_s."""
+    """The policy config.estimate.mode names, refusing impacts beyond config.rail's reach;
+    the confidence mode needs rail_move_s."""
     settings = config.estimate
+    reach = RailReach.of(config.rail)
     if settings.mode == "hardware":
-        return HardwarePolicy(settings, behi_count=config.behi.count)
+        return HardwarePolicy(settings, behi_count=config.behi.count, reach=reach)
     if settings.mode == "network_ttc":
-        return NetworkTtcPolicy(settings)
+        return NetworkTtcPolicy(settings, reach=reach)
     if rail_move_s is None:
         raise TypeError("estimate.mode 'confidence' needs the rail's move time (rail_move_s)")
-    return ConfidencePolicy(settings, rail_move_s=rail_move_s)
+    return ConfidencePolicy(settings, rail_move_s=rail_move_s, reach=reach)

@@ -5,6 +5,12 @@ It feeds every prediction of the open shot to the configured trigger policy
 commits, publishes the committed estimate and the rail command. In the confidence mode it
 asks the actuate service for its position records and move times first, so the deadline is
 the real rail's.
+
+It is also the commander the actuator's watchdog listens for: a Heartbeat every
+`estimate.heartbeat_period_s`, from the moment it serves (so before any command it sends).
+A shot it cannot finish (no prediction for `estimate.prediction_timeout_s`, no commit within
+`estimate.timeout_s`, no estimate from the predictions) is given up with a safe command
+(`actuate.safe_action`: hold or centre) that says why, and a warning in the log.
 """
 
 from __future__ import annotations
@@ -23,7 +29,7 @@ from services.estimate.policy import (
     rail_move_time,
 )
 from shared.errors import EvcatcherError
-from shared.messages import Estimate, RailCommand, RailTable, ShotStart, Stamps
+from shared.messages import Estimate, Heartbeat, RailCommand, RailTable, ShotStart, Stamps
 from shared.messages import Prediction as PredictionMessage
 from shared.runtime import ServiceRuntime
 from shared.session import now_ns, wait_for_liveliness
@@ -70,8 +76,15 @@ class EstimateService:
         self._shot_id = -1
         self._base_us: int | None = None
         self._last_stamps = Stamps()
+        # Monotonic time of the open shot's latest input (its trigger or a prediction).
+        self._last_input_s = 0.0
+        # The latest shot given up: its late predictions must not reopen it.
+        self._given_up = -1
+        self._sender = f"estimate/{runtime.host}"
+        self._next_heartbeat_s = 0.0
         self._estimate_pub = runtime.publisher(keys.estimate, express=False)
         self._command_pub = runtime.publisher(keys.rail_command)
+        self._heartbeat_pub = runtime.publisher(keys.heartbeat)
         runtime.subscribe(keys.shot_start, ShotStart, self.on_shot_start)
         runtime.subscribe(keys.prediction, PredictionMessage, self.on_prediction)
 
@@ -92,10 +105,13 @@ class EstimateService:
     def on_shot_start(self, start: ShotStart) -> None:
         with self._lock:
             self._shot_id = start.shot_id
+            self._last_input_s = time.monotonic()
             self.policy.on_trigger(self._seconds(start.trigger_us))
 
     def on_prediction(self, message: PredictionMessage) -> None:
         with self._lock:
+            if message.shot_id == self._given_up:
+                return  # a straggler of a shot already given up
             if message.shot_id != self._shot_id:
                 # A shot we saw no trigger for (network_ttc and confidence need none).
                 if self.policy.state == "open" and self._shot_id >= 0:
@@ -103,6 +119,8 @@ class EstimateService:
                 self._shot_id = message.shot_id
                 self.policy.reset()
             self._last_stamps = message.stamps
+            self._last_input_s = time.monotonic()
+            was_open = self.policy.state == "open"
             decision = self.policy.on_prediction(
                 Prediction(
                     t_s=self._seconds(message.t_us),
@@ -113,6 +131,9 @@ class EstimateService:
             )
             if decision is not None:
                 self._commit(decision)
+                return
+            if was_open and self.policy.state == "idle":
+                self._give_up("estimate gave up: no estimate from the predictions")
                 return
             self._publish_estimate(committed=False, reason="running", stamps=message.stamps)
 
@@ -143,11 +164,8 @@ class EstimateService:
             # The ball has (by the estimate's own reckoning) already crossed: a move now
             # could only leave the rail away from the centre for the next shot.
             self.runtime.count("dropped", self.runtime.keys.rail_command)
-            log.warning(
-                "shot %d: decision came %.0f ms after the estimated impact: no command",
-                self._shot_id,
-                (decision.commit_time_s - decision.t_impact_s) * 1e3,
-            )
+            late_ms = (decision.commit_time_s - decision.t_impact_s) * 1e3
+            self._give_up(f"decision came {late_ms:.0f} ms after the estimated impact")
             return
         estimate_ns = now_ns()
         stamps = self._last_stamps.model_copy(update={"estimate_ns": estimate_ns})
@@ -168,13 +186,51 @@ class EstimateService:
         self.runtime.record_latency("prediction->command", (command_ns - stamps.predict_ns) / 1e6)
         log.info("shot %d: committed x=%.0f mm (%s)", self._shot_id, x_m * 1e3, reason)
 
+    def _give_up(self, reason: str) -> None:
+        """Under the lock: drop the open shot with a safe command that says why."""
+        kind = self.runtime.config.actuate.safe_action
+        self.policy.reset()
+        self._given_up = self._shot_id
+        command_ns = now_ns()
+        self._command_pub.put(
+            RailCommand(
+                shot_id=self._shot_id,
+                target_x_m=0.0,
+                issued_us=command_ns // 1000,
+                issued_ns=command_ns,
+                kind=kind,
+                reason=reason[:200],
+            )
+        )
+        log.warning("shot %d: %s: sent %s", self._shot_id, reason, kind)
+
+    def _heartbeat(self) -> None:
+        now = time.monotonic()
+        if now < self._next_heartbeat_s:
+            return
+        self._next_heartbeat_s = now + self.runtime.config.estimate.heartbeat_period_s
+        self._heartbeat_pub.put(Heartbeat(sender=self._sender, wall_ns=now_ns()))
+
     def tick(self) -> None:
+        self._heartbeat()
+        settings = self.runtime.config.estimate
         with self._lock:
             if self._base_us is None:
                 return
+            was_open = self.policy.state == "open"
             decision = self.policy.on_tick(self._seconds(now_ns() // 1000))
             if decision is not None:
                 self._commit(decision)
+            elif was_open and self.policy.state == "idle":
+                self._give_up(f"estimate timed out: no commit within {settings.timeout_s:.1f} s")
+            elif self.policy.state == "open":
+                quiet_s = time.monotonic() - self._last_input_s
+                if quiet_s > settings.prediction_timeout_s:
+                    current = self.policy.current_estimate()
+                    self._give_up(
+                        f"estimate timed out: no prediction for {quiet_s * 1e3:.0f} ms "
+                        f"({0 if current is None else current.n} usable)"
+                    )
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,44 +1,50 @@
 """The sensor process: events in, a trigger and a BEHI every period out.
 
+Events come from the configured source (`[source]`, services/sensor/sources.py) and shots
+start at the configured trigger (`[trigger]`, services/sensor/triggers.py), all on the host's
+wall clock. A trigger opens a shot on the BEHI pipeline at its time (events since then are
+kept, so a trigger that is known a little late loses nothing); each BEHI is published as soon
+as the source's watermark passes the end of its window.
+
 With the simulated source it is also the launcher: a `FireShot` request draws shot
 (seed, shot_id) exactly as `evcatcher dataset generate` would, simulates its events ahead of
-time, then plays them on the wall clock (the rig clock of a simulated rig) as a camera would
-deliver them: the trigger pulse at its time, and each BEHI as soon as its window has closed.
+time, then plays them on the wall clock as a camera would deliver them: the trigger pulse at
+its time, and each BEHI as soon as its window has closed.
 """
 
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 import time
-from dataclasses import dataclass
+from collections import deque
 
 import numpy as np
 
 from services.sensor.events import Events
 from services.sensor.pipeline import BehiFrame, BehiPipeline
+from services.sensor.sources import (
+    EventSource,
+    ShotTrigger,
+    SimSource,
+    SourceBatch,
+    SourceError,
+    open_source,
+)
+from services.sensor.triggers import TriggerInput, open_trigger
 from shared.config import RigConfig
-from shared.messages import FireShot, ShotStart, ShotTruth, Stamps
+from shared.messages import FireShot, ShotStart, Stamps
 from shared.runtime import ServiceRuntime
-from shared.session import now_ns
+from shared.session import now_ns, wait_for_liveliness
 
 log = logging.getLogger("evcatcher.sensor")
 
-# A fired shot launches this long after its events are ready, so playback starts on time.
-_LAUNCH_LEAD_US = 20_000
-
-
-@dataclass
-class _Playback:
-    """A simulated shot mapped onto the wall clock (all times in us)."""
-
-    shot_id: int
-    events: Events
-    trigger_us: int
-    end_us: int
-    released: int = 0
-    triggered: bool = False
+# Events are kept this long, for a trigger that is known after the events it starts at (the
+# activity trigger fires a few ms after its time, a GPIO edge may lag the camera's batches).
+_HISTORY_US = 200_000
+# How long a read may wait while no shot is open; with one open, until its next window ends.
+_IDLE_WAIT_S = 0.01
+_MAX_WAIT_S = 0.002
 
 
 def behi_count(config: RigConfig) -> int:
@@ -46,114 +52,140 @@ def behi_count(config: RigConfig) -> int:
     return config.behi.count if config.estimate.mode == "hardware" else config.behi.stream_count
 
 
+def play_span_us(config: RigConfig) -> int:
+    """How long after its trigger a shot has BEHIs to make (what the simulator plays)."""
+    return behi_count(config) * round(config.behi.period_s * 1e6)
+
+
 class SensorService:
-    """Simulated launcher + camera: fires shots on request and streams their BEHIs."""
+    """Reads the source, opens shots at the trigger's times, streams their BEHIs."""
 
-    def __init__(self, runtime: ServiceRuntime) -> None:
-        from services.sensor.sim.camera import Camera
-
+    def __init__(
+        self,
+        runtime: ServiceRuntime,
+        *,
+        source: EventSource | None = None,
+        trigger: TriggerInput | None = None,
+    ) -> None:
         self.runtime = runtime
         config = runtime.config
         keys = runtime.keys
-        self.camera = Camera.from_settings(config.camera, rig_seed=config.seed)
         self.pipeline = BehiPipeline(
             config.behi,
             width_px=config.camera.width_px,
             height_px=config.camera.height_px,
             max_count=behi_count(config),
         )
-        self._requests: queue.Queue[FireShot] = queue.Queue(maxsize=8)
         self._behi_pub = runtime.publisher(keys.behi)
         self._start_pub = runtime.publisher(keys.shot_start)
         self._truth_pub = runtime.publisher(keys.truth)
-        runtime.subscribe(keys.fire, FireShot, self.on_fire)
+        self.source = source or open_source(config, play_us=play_span_us(config))
+        self.source.on_truth = self._truth_pub.put
+        self.trigger = trigger or open_trigger(config, self.source)
+        self.error: SourceError | None = None
+        self._history: deque[Events] = deque()
+        self._next_shot_id = 0
+        self._ended = False
+        if isinstance(self.source, SimSource):
+            runtime.subscribe(keys.fire, FireShot, self.on_fire)
         self._thread = threading.Thread(target=self._run, name="sensor", daemon=True)
         self._thread.start()
 
     def on_fire(self, request: FireShot) -> None:
-        try:
-            self._requests.put_nowait(request)
-        except queue.Full:
+        assert isinstance(self.source, SimSource)
+        if not self.source.fire(request.shot_id, request.seed):
             self.runtime.count("dropped", self.runtime.keys.fire)
             log.warning("shot %d: the launcher is busy, request dropped", request.shot_id)
 
-    def _prepare(self, request: FireShot) -> _Playback:
-        from services.sensor.dataset.generate import simulate_shot
-
-        record = simulate_shot(
-            self.runtime.config, self.camera, seed=request.seed, index=request.shot_id
-        )
-        launch_us = now_ns() // 1000 + _LAUNCH_LEAD_US
-        offset_us = launch_us - record.t_launch_us
-        events = record.events.copy()
-        events["t_us"] += offset_us
-        assert record.truth is not None
-        impact_us = record.truth.impact_t_us + offset_us
-        self._truth_pub.put(
-            ShotTruth(
-                shot_id=request.shot_id,
-                speed_mps=record.truth.speed_mps,
-                impact_x_m=float(record.truth.impact_m[0]),
-                impact_z_m=float(record.truth.impact_m[2]),
-                impact_us=impact_us,
-                trigger_us=record.trigger_us + offset_us,
-            )
-        )
-        return _Playback(
-            shot_id=request.shot_id,
-            events=events,
-            trigger_us=record.trigger_us + offset_us,
-            end_us=int(events["t_us"][-1]) + 1 if events.size else impact_us,
-        )
-
     def _publish(self, frame: BehiFrame) -> None:
-        stamps = Stamps(event_ns=frame.end_us * 1000, behi_ns=now_ns())
+        stamps = Stamps(event_ns=max(frame.end_us, 0) * 1000, behi_ns=now_ns())
         self._behi_pub.put(frame.message(stamps))
         self.runtime.record_latency("event->behi", (stamps.behi_ns - stamps.event_ns) / 1e6)
 
-    def _play(self, shot: _Playback) -> None:
-        """Deliver the shot's events at their wall-clock times; publish trigger and BEHIs."""
-        times = shot.events["t_us"]
-        while not self.runtime.stop_event.is_set():
-            now_us = now_ns() // 1000
-            if not shot.triggered and now_us >= shot.trigger_us:
-                shot.triggered = True
-                self.pipeline.trigger(shot.shot_id, shot.trigger_us)
-                self._start_pub.put(
-                    ShotStart(
-                        shot_id=shot.shot_id,
-                        trigger_us=shot.trigger_us,
-                        source="sim",
-                        wall_ns=now_ns(),
-                    )
+    def _advance(self, until_us: int) -> None:
+        for frame in self.pipeline.advance(until_us):
+            self._publish(frame)
+
+    def _remember(self, events: Events, until_us: int) -> None:
+        if events.size:
+            self._history.append(events)
+        while self._history and int(self._history[0]["t_us"][-1]) < until_us - _HISTORY_US:
+            self._history.popleft()
+
+    def _open_shot(self, trigger: ShotTrigger, until_us: int) -> None:
+        """Open a shot at the trigger's time and feed it the kept events since then."""
+        self._advance(min(trigger.t_us, until_us))  # the previous shot's windows before it
+        shot_id = self._next_shot_id if trigger.shot_id is None else trigger.shot_id
+        self._next_shot_id = shot_id + 1
+        self.pipeline.trigger(shot_id, trigger.t_us)
+        self._start_pub.put(
+            ShotStart(
+                shot_id=shot_id, trigger_us=trigger.t_us, source=trigger.kind, wall_ns=now_ns()
+            )
+        )
+        for events in self._history:
+            if int(events["t_us"][-1]) >= trigger.t_us:
+                first = int(np.searchsorted(events["t_us"], trigger.t_us, side="left"))
+                self.pipeline.feed(events[first:])
+
+    def _wait_s(self) -> float:
+        next_us = self.pipeline.next_end_us()
+        if next_us is None:
+            return _IDLE_WAIT_S
+        return min(max((next_us - now_ns() // 1000) / 1e6, 0.0), _MAX_WAIT_S)
+
+    def step(self) -> SourceBatch:
+        """Read one batch from the source and act on it (the loop's body)."""
+        batch = self.source.read(self._wait_s())
+        self._remember(batch.events, batch.until_us)
+        triggers = self.trigger.poll(batch)
+        for trigger in triggers:
+            self._open_shot(trigger, batch.until_us)
+        if not triggers and self.pipeline.open:
+            self.pipeline.feed(batch.events)
+        self._advance(batch.until_us)
+        if batch.ended and not self._ended:
+            self._ended = True
+            log.info("%s: the replay has ended", self.source.name)
+        return batch
+
+    def _wait_for_rig(self) -> None:
+        """Hold a replay until the services named in source.replay_after are alive."""
+        settings = self.runtime.config.source
+        keys = self.runtime.keys
+        deadline = time.monotonic() + settings.replay_wait_s
+        for name in settings.replay_after:
+            alive = wait_for_liveliness(
+                self.runtime.session,
+                f"{keys.root}/alive/{name}/*",
+                timeout_s=max(0.0, deadline - time.monotonic()),
+                give_up=self.runtime.stop_event.is_set,
+            )
+            if not alive and not self.runtime.stop_event.is_set():
+                log.warning(
+                    "%s is not up after %.0f s: replaying anyway", name, settings.replay_wait_s
                 )
-            upto = int(np.searchsorted(times, now_us, side="left"))
-            if shot.triggered and upto > shot.released:
-                self.pipeline.feed(shot.events[shot.released : upto])
-            shot.released = max(shot.released, upto) if shot.triggered else shot.released
-            for frame in self.pipeline.advance(now_us):
-                self._publish(frame)
-            next_us = self.pipeline.next_end_us() if shot.triggered else shot.trigger_us
-            if next_us is None:
-                return
-            wait_s = (next_us - now_ns() // 1000) / 1e6
-            if wait_s > 0:
-                # Pacing the playback to the camera's clock, not waiting for a peer.
-                time.sleep(min(wait_s, 0.002))
+        log.info("%s: replay starts", self.source.name)
 
     def _run(self) -> None:
+        if self.source.is_replay:
+            self._wait_for_rig()
         while not self.runtime.stop_event.is_set():
             try:
-                request = self._requests.get(timeout=0.1)
-            except queue.Empty:
-                continue
-            try:
-                shot = self._prepare(request)
-                self._play(shot)
+                self.step()
+            except SourceError as error:
+                # A camera unplugged, a recording unreadable half-way: the service stops.
+                self.error = error
+                self.runtime.stop_event.set()
             except Exception:
                 if self.runtime.stop_event.is_set():
                     return  # the session closed under a shot being played: shutting down
-                log.exception("shot %d could not be simulated", request.shot_id)
+                log.exception("the sensor loop failed on a batch")
+
+    def close(self) -> None:
+        self._thread.join(timeout=2.0)
+        self.trigger.close()
+        self.source.close()
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -161,9 +193,16 @@ def main(argv: list[str] | None = None) -> int:
     from shared.cli import service_arguments
 
     args, config = service_arguments("sensor", argv)
+    # The source and trigger first: no camera, a missing or truncated recording is refused
+    # before the process joins the rig.
+    source = open_source(config, play_us=play_span_us(config))
+    trigger = open_trigger(config, source)
     runtime = ServiceRuntime(config, service="sensor", host=args.host)
-    SensorService(runtime)
+    service = SensorService(runtime, source=source, trigger=trigger)
     runtime.serve(tick_s=0.05)
+    service.close()
+    if service.error is not None:
+        raise service.error
     return 0
 
 

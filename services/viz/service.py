@@ -34,6 +34,14 @@ log = logging.getLogger("evcatcher.viz")
 
 APP_ID = "evcatcher"
 
+# Per-shot state kept for the plots: the latest shots only, a bounded number of points each
+# (a shot streams ~60 predictions; a flood of shot ids or predictions must not grow memory).
+MAX_SHOTS = 32
+MAX_POINTS_PER_SHOT = 256
+# A served recording keeps at most this much (rerun drops the oldest data first). Without any
+# sink rerun would buffer the whole session in memory, so no sink means "serve".
+SERVE_MEMORY_LIMIT = "256MiB"
+
 
 def blueprint() -> Any:
     """The dashboard's layout: camera and prediction plot on top, rail and latency below."""
@@ -110,6 +118,17 @@ class VizSink:
             recording=recording,
         )
 
+    def _remember_trigger(self, shot_id: int, trigger_us: int, *, replace: bool) -> None:
+        """Keep shot_id's trigger time, forgetting the oldest shots beyond MAX_SHOTS."""
+        if shot_id in self._trigger_us and not replace:
+            return
+        self._trigger_us.pop(shot_id, None)
+        self._trigger_us[shot_id] = trigger_us  # dicts keep insertion order: newest last
+        while len(self._trigger_us) > MAX_SHOTS:
+            oldest = next(iter(self._trigger_us))
+            del self._trigger_us[oldest]
+            self._predictions.pop(oldest, None)
+
     def _time(self, shot_id: int, t_us: int, wall_ns: int) -> None:
         trigger = self._trigger_us.get(shot_id)
         if trigger is not None:
@@ -121,7 +140,7 @@ class VizSink:
     def on_start(self, start: ShotStart) -> None:
         rr = self.rr
         with self._lock:
-            self._trigger_us[start.shot_id] = start.trigger_us
+            self._remember_trigger(start.shot_id, start.trigger_us, replace=True)
             self._predictions[start.shot_id] = []
             self._time(start.shot_id, start.trigger_us, start.wall_ns)
             rr.log("shot/predictions", rr.Clear(recursive=False), recording=self.rec)
@@ -149,6 +168,9 @@ class VizSink:
             if trigger is None:
                 return
             points = self._predictions.setdefault(pred.shot_id, [])
+            if len(points) >= MAX_POINTS_PER_SHOT:
+                self.runtime.count("dropped", self.runtime.keys.prediction)
+                return
             points.append(((pred.t_us - trigger) / 1e3, pred.x_m * 1e3, pred.sigma_m * 1e3))
             self._time(pred.shot_id, pred.t_us, pred.stamps.predict_ns)
             array = np.array(points)
@@ -237,7 +259,7 @@ class VizSink:
     def on_truth(self, truth: ShotTruth) -> None:
         rr = self.rr
         with self._lock:
-            self._trigger_us.setdefault(truth.shot_id, truth.trigger_us)
+            self._remember_trigger(truth.shot_id, truth.trigger_us, replace=False)
             self._time(truth.shot_id, truth.impact_us, 0)
             rr.set_time("wall_time", timestamp=truth.impact_us / 1e6, recording=self.rec)
             t_ms = (truth.impact_us - truth.trigger_us) / 1e3
@@ -278,9 +300,17 @@ def open_recording(args: argparse.Namespace, recording_id: str) -> Any:
     if sinks:
         rec.set_sinks(*sinks)
     if args.serve:
-        uri = rec.serve_grpc()
+        uri = rec.serve_grpc(server_memory_limit=SERVE_MEMORY_LIMIT)
         rr.serve_web_viewer(connect_to=uri, open_browser=False)
         log.info("web viewer serving %s", uri)
+    elif not (sinks or args.spawn):
+        uri = rec.serve_grpc(server_memory_limit=SERVE_MEMORY_LIMIT)
+        log.info(
+            "no sink given: serving %s (newest %s kept); `rerun %s` shows it",
+            uri,
+            SERVE_MEMORY_LIMIT,
+            uri,
+        )
     if args.spawn:
         rec.spawn()
     rec.send_blueprint(blueprint())

@@ -1,0 +1,336 @@
+"""A 1 s burst of 10 M events/s of background motion through the BEHI pipeline and the stack.
+
+This process plays the sensor: a synthetic event stream on the wall clock (uniform
+background motion over the whole 640 x 480 sensor, delivered in packets of whatever arrived
+since the last ~1 ms tick, as a camera delivers them) goes into the sensor's own
+`BehiPipeline`; a shot is triggered every 130 ms (12 windows of 10 ms each, hardware trigger
+mode) and every closed window is published as the sensor publishes it (a `Behi` with its
+stamps, express, drop on congestion). The real infer (a tiny 32 px model: the pipeline, not
+the network, is under test), estimate and actuate processes run behind a router on loopback.
+
+Phases: BEFORE_S at the background rate, BURST_S at BURST_EVENTS_PER_S, AFTER_S at the
+background rate again. Printed per phase: the event rate held, BEHI build time per window
+(advance + pack), window close -> BEHI published, last event of the 12th window -> rail
+command at a subscriber on the command key (p50/p99), per stage from the command's stamps;
+then each service's dropped/malformed counters and the RSS of every process.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from evcatcher.launch import Host
+from services.infer.smoke import smoke_model
+from services.sensor.events import EVENT_DTYPE, Events
+from services.sensor.pipeline import BehiPipeline
+from shared.config import load_config
+from shared.keys import Keys
+from shared.messages import Behi, RailCommand, ServiceStats, ShotStart, Stamps
+from shared.runtime import MSGPACK
+from shared.session import now_ns
+from shared.wire import decode, encode
+from tests.conftest import free_port
+from tests.test_fuzz import rss_kib
+
+BACKGROUND_EVENTS_PER_S = 200_000
+BURST_EVENTS_PER_S = 10_000_000
+BEFORE_S, BURST_S, AFTER_S = 3.0, 1.0, 3.0
+SHOT_EVERY_US = 130_000
+SIZE_PX = 32
+TICK_S = 0.001
+FLOOD_BEHIS = 5_000
+TEMPLATE_EVENTS = 20_000  # events drawn once; each packet reuses a random slice of them
+
+
+@dataclass
+class Phase:
+    """What one phase of the run measured."""
+
+    name: str
+    start_us: int
+    end_us: int
+    events_per_s: int
+    events: int = 0
+    build_ms: list[float] = field(default_factory=list)
+    close_to_publish_ms: list[float] = field(default_factory=list)
+    command_ms: list[float] = field(default_factory=list)
+    stages_ms: dict[str, list[float]] = field(default_factory=dict)
+
+
+def _percentiles(values: list[float]) -> str:
+    if not values:
+        return "none"
+    array = np.asarray(values)
+    return (
+        f"p50 {np.percentile(array, 50):6.2f}  p99 {np.percentile(array, 99):6.2f}  "
+        f"max {array.max():6.2f} ms  (n={array.size})"
+    )
+
+
+class EventSource:
+    """Background motion: uniform pixels and polarities, times spread over each packet."""
+
+    def __init__(self, *, width_px: int, height_px: int, seed: int = 0) -> None:
+        rng = np.random.default_rng(seed)
+        self._template = np.empty(TEMPLATE_EVENTS, dtype=EVENT_DTYPE)
+        self._template["x"] = rng.integers(0, width_px, TEMPLATE_EVENTS)
+        self._template["y"] = rng.integers(0, height_px, TEMPLATE_EVENTS)
+        self._template["p"] = rng.integers(0, 2, TEMPLATE_EVENTS)
+        self._rng = rng
+        self._debt = 0.0
+
+    def packet(self, start_us: int, end_us: int, events_per_s: int) -> Events:
+        """The events of [start_us, end_us) at events_per_s (shape (n,), EVENT_DTYPE, sorted)."""
+        exact = events_per_s * (end_us - start_us) / 1e6 + self._debt
+        n = int(exact)
+        self._debt = exact - n
+        parts = []
+        while n > 0:
+            take = min(n, TEMPLATE_EVENTS)
+            offset = int(self._rng.integers(0, TEMPLATE_EVENTS - take + 1))
+            parts.append(self._template[offset : offset + take])
+            n -= take
+        if not parts:
+            return self._template[:0]
+        events = np.concatenate(parts)
+        # Evenly spread times: sorted by construction, every one inside the packet.
+        events["t_us"] = start_us + (np.arange(events.size) * (end_us - start_us)) // events.size
+        return events
+
+
+def _flood(
+    session: zenoh.Session,
+    keys: Keys,
+    behi_pub: Any,
+    stats: dict[str, ServiceStats],
+    lock: threading.Lock,
+    *,
+    shot_id: int,
+) -> dict[str, Any]:
+    """FLOOD_BEHIS BEHIs of one untriggered shot as fast as this process can publish them:
+    how many infer took, dropped (its bounded queue) and answered, and how long it lagged."""
+    predictions: list[int] = []
+
+    def on_prediction(sample: Any) -> None:
+        predictions.append(now_ns())
+
+    subscriber = session.declare_subscriber(keys.prediction, on_prediction)
+    with lock:
+        before = stats["infer"]
+    bits = bytes(SIZE_PX * SIZE_PX // 8)
+    started_ns = now_ns()
+    for index in range(FLOOD_BEHIS):
+        t_us = started_ns // 1000 + index
+        behi_pub.put(
+            encode(
+                Behi(
+                    shot_id=shot_id,
+                    index=index,
+                    start_us=t_us - 10_000,
+                    end_us=t_us,
+                    t_us=t_us - 1,
+                    elapsed_s=0.01,
+                    n_events=0,
+                    width_px=SIZE_PX,
+                    height_px=SIZE_PX,
+                    bits=bits,
+                    stamps=Stamps(event_ns=t_us * 1000, behi_ns=now_ns()),
+                )
+            )
+        )
+    published_ns = now_ns()
+    time.sleep(2.5)  # drained, and a fresh stats message
+    subscriber.undeclare()
+    with lock:
+        after = stats["infer"]
+    key = keys.behi
+    return {
+        "sent": FLOOD_BEHIS,
+        "publish_s": (published_ns - started_ns) / 1e9,
+        "received": after.received.get(key, 0) - before.received.get(key, 0),
+        "dropped": after.dropped.get(key, 0) - before.dropped.get(key, 0),
+        "predictions": len(predictions),
+        "lag_ms": (max(predictions, default=published_ns) - published_ns) / 1e6,
+    }
+
+
+def _sample(host: Host, rss: dict[str, list[int]]) -> None:
+    for service, process in host.processes.items():
+        rss.setdefault(service, []).append(rss_kib(process.pid))
+    rss.setdefault("bench (sensor)", []).append(rss_kib(os.getpid()))
+
+
+def _play(
+    source: EventSource,
+    pipeline: BehiPipeline,
+    behi_pub: Any,
+    start_pub: Any,
+    *,
+    sample_rss: Any,
+) -> tuple[list[Phase], int]:
+    """Play the three phases on the wall clock as the sensor would; the phases and the
+    number of shots triggered."""
+    t0_us = now_ns() // 1000 + 200_000
+    bounds = np.cumsum([0, BEFORE_S, BURST_S, AFTER_S]) * 1e6 + t0_us
+    rates = [BACKGROUND_EVENTS_PER_S, BURST_EVENTS_PER_S, BACKGROUND_EVENTS_PER_S]
+    phases = [
+        Phase(name, int(bounds[i]), int(bounds[i + 1]), rates[i])
+        for i, name in enumerate(("before", "burst", "after"))
+    ]
+    last_us, next_shot_us, shot_id, sampled = now_ns() // 1000, t0_us, 0, False
+    while (now_us := now_ns() // 1000) < phases[-1].end_us:
+        phase = next((p for p in phases if now_us < p.end_us), phases[-1])
+        warm = now_us >= t0_us
+        events = source.packet(last_us, now_us, phase.events_per_s if warm else rates[0])
+        phase.events += events.size if warm else 0
+        last_us = now_us
+        pipeline.feed(events)
+        if now_us >= next_shot_us:
+            pipeline.trigger(shot_id, now_us)
+            start = ShotStart(shot_id=shot_id, trigger_us=now_us, source="sim", wall_ns=now_ns())
+            start_pub.put(encode(start))
+            shot_id, next_shot_us = shot_id + 1, next_shot_us + SHOT_EVERY_US
+        started = time.perf_counter()
+        frames = pipeline.advance(now_us)
+        for frame in frames:
+            stamps = Stamps(event_ns=frame.end_us * 1000, behi_ns=now_ns())
+            behi_pub.put(encode(frame.message(stamps)))
+            owner = next((p for p in phases if frame.end_us <= p.end_us), phases[-1])
+            owner.close_to_publish_ms.append((stamps.behi_ns - stamps.event_ns) / 1e6)
+        if frames:
+            built_ms = (time.perf_counter() - started) * 1e3 / len(frames)
+            phase.build_ms.extend([built_ms] * len(frames))
+        if phase.name == "burst" and not sampled and now_us > phase.end_us - 5000:
+            sample_rss()
+            sampled = True
+        time.sleep(max(0.0, TICK_S - (now_ns() // 1000 - now_us) / 1e6))
+    return phases, shot_id
+
+
+def run(
+    model: Path,
+) -> tuple[list[Phase], dict[str, ServiceStats], dict[str, list[int]], dict[str, Any]]:
+    overrides = [
+        f'hosts.local.network.listen=["tcp/127.0.0.1:{free_port()}"]',
+        'hosts.local.services=["infer", "estimate", "actuate"]',
+        f'infer.model_path="{model}"',
+        f"behi.input_size_px={SIZE_PX}",
+        "estimate.mode='hardware'",
+        # The tiny model's TTCs are noise: time every decision, late or not.
+        "estimate.drop_late_decisions=false",
+    ]
+    config = load_config(overrides=overrides)
+    keys = Keys(config.name)
+    camera = config.camera
+    source = EventSource(width_px=camera.width_px, height_px=camera.height_px)
+    pipeline = BehiPipeline(
+        config.behi,
+        width_px=camera.width_px,
+        height_px=camera.height_px,
+        max_count=config.behi.count,
+    )
+    commands: list[tuple[int, RailCommand]] = []
+    stats: dict[str, ServiceStats] = {}
+    lock = threading.Lock()
+
+    def on_command(sample: Any) -> None:
+        received = now_ns()
+        with lock:
+            commands.append((received, decode(sample.payload.to_bytes(), RailCommand)))
+
+    def on_stats(sample: Any) -> None:
+        message = decode(sample.payload.to_bytes(), ServiceStats)
+        with lock:
+            stats[message.service] = message
+
+    with Host(config, host="local", config_args=[f"--set={o}" for o in overrides]) as host:
+        assert host.router is not None
+        session = host.router
+        subscribers = [
+            session.declare_subscriber(keys.rail_command, on_command),
+            session.declare_subscriber(keys.stats, on_stats),
+        ]
+
+        def publisher(key: str) -> Any:
+            return session.declare_publisher(
+                key,
+                encoding=zenoh.Encoding(MSGPACK),
+                congestion_control=zenoh.CongestionControl.DROP,
+                priority=zenoh.Priority.REAL_TIME,
+                express=True,
+            )
+
+        behi_pub, start_pub = publisher(keys.behi), publisher(keys.shot_start)
+        rss: dict[str, list[int]] = {}
+        _sample(host, rss)
+        phases, shot_id = _play(
+            source, pipeline, behi_pub, start_pub, sample_rss=lambda: _sample(host, rss)
+        )
+        time.sleep(1.5)  # the last commands and a fresh stats message
+        _sample(host, rss)
+        flood = _flood(session, keys, behi_pub, stats, lock, shot_id=shot_id + 1)
+        _sample(host, rss)
+        for subscriber in subscribers:
+            subscriber.undeclare()
+    with lock:
+        for received, command in commands:
+            event_us = command.stamps.event_ns // 1000
+            owner = next((p for p in phases if p.start_us <= event_us <= p.end_us), None)
+            if owner is None:
+                continue
+            owner.command_ms.append((received - command.stamps.event_ns) / 1e6)
+            for stage, ms in command.stamps.latencies_ms().items():
+                owner.stages_ms.setdefault(stage, []).append(ms)
+        return phases, dict(stats), rss, flood
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", type=Path, default=None, help=f"a {SIZE_PX} px BEHI .onnx")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as folder:
+        model = args.model or smoke_model(Path(folder), size_px=SIZE_PX)
+        phases, stats, rss, flood = run(model)
+    for phase in phases:
+        seconds = (phase.end_us - phase.start_us) / 1e6
+        print(
+            f"{phase.name}: {seconds:.1f} s at {phase.events / seconds / 1e6:.2f} M events/s "
+            f"held ({phase.events} events), {len(phase.close_to_publish_ms)} BEHIs"
+        )
+        print(f"  BEHI build (advance + pack) per window: {_percentiles(phase.build_ms)}")
+        print(f"  window close -> BEHI published:        {_percentiles(phase.close_to_publish_ms)}")
+        print(f"  last event -> rail command received:   {_percentiles(phase.command_ms)}")
+        for stage, values in phase.stages_ms.items():
+            print(f"    {stage:>18}: {_percentiles(values)}")
+    for service, message in sorted(stats.items()):
+        print(
+            f"{service}: received {sum(message.received.values())}, "
+            f"dropped {message.dropped or 0}, malformed {message.malformed or 0}, "
+            f"latency p50 { ({k: round(v, 2) for k, v in message.latency_ms_p50.items()}) }"
+        )
+    print(
+        f"BEHI flood: {flood['sent']:.0f} sent in {flood['publish_s']:.2f} s; infer received "
+        f"{flood['received']:.0f}, dropped {flood['dropped']:.0f} (queue full, oldest first), "
+        f"answered {flood['predictions']:.0f}; last answer {flood['lag_ms']:.0f} ms after the last send"
+    )
+    print("RSS (MiB) at start, end of the burst, 1.5 s after it, after the BEHI flood:")
+    for service, kib in rss.items():
+        print(f"  {service:>15}: " + " -> ".join(f"{v / 1024:.0f}" for v in kib))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -425,3 +425,18 @@ def test_numpy_fallback_kernels_match_the_compiled_ones() -> None:
         == 0
     )
     np.testing.assert_array_equal(out_fast, out_slow)
+
+
+def test_compiled_and_numpy_max_pool_kernels_agree() -> None:
+    from services.sensor.kernels import _any_cells_python, any_cells
+    from services.sensor.resize import cell_bounds
+
+    rng = np.random.default_rng(3)
+    image = (rng.random((480, 640)) < 0.01).astype(np.uint8)
+    crop = image[64:256, 192:448]  # the sensor's default crop: a strided view
+    rows, cols = np.stack(cell_bounds(192, 128)), np.stack(cell_bounds(256, 128))
+    compiled, reference = np.empty((128, 128), np.uint8), np.empty((128, 128), np.uint8)
+    any_cells(crop, rows, cols, compiled)
+    _any_cells_python(crop, rows, cols, reference)
+    np.testing.assert_array_equal(compiled, reference)
+    np.testing.assert_array_equal(compiled, _cells_brute(crop, 128, "max"))

@@ -267,16 +267,21 @@ class BehiAccumulator:
             while self._applied_t_us and int(self._applied_t_us[0][-1]) < begin_us:
                 self._applied_t_us.pop(0)
 
-    def image(self, t_us: int) -> npt.NDArray[np.uint8]:
+    def image(self, t_us: int, *, copy: bool = True) -> npt.NDArray[np.uint8]:
         """The BEHI at t_us: (H, W) uint8, 1 where a pixel saw an event in the window.
 
         The window is [start, t_us) or, sliding, [t_us - window_us, t_us) (and not before the
-        start). Times must not decrease between calls; BehiError otherwise.
+        start). Times must not decrease between calls; BehiError otherwise. With copy=False
+        the image may be a read-only view that later events change (read it at once).
         """
         t_us = int(t_us)
         self._advance(t_us)
         if self._seen is not None:
-            return self._seen.reshape(self.height_px, self.width_px).copy()
+            seen = self._seen.reshape(self.height_px, self.width_px)
+            if copy:
+                return seen.copy()
+            seen.flags.writeable = False
+            return seen
         assert self._latest_us is not None
         assert self.window_us is not None
         recent = self._latest_us >= t_us - self.window_us

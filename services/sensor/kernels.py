@@ -59,10 +59,27 @@ def _scatter_latest_python(
     latest[_flat(packed_xy, width_px)] = t_us
 
 
+def _any_cells_python(
+    on: npt.NDArray[np.uint8],
+    rows: npt.NDArray[np.intp],
+    cols: npt.NDArray[np.intp],
+    out: npt.NDArray[np.uint8],
+) -> None:
+    """out[r, c] = 1 if any on[rows[0, r]:rows[1, r], cols[0, c]:cols[1, c]] is non-zero.
+
+    on: (H, W) uint8 or bool; rows (2, S) and cols (2, S) intp cell bounds; out (S, S) uint8.
+    """
+    for r in range(out.shape[0]):
+        band = np.asarray(on[rows[0, r] : rows[1, r]] != 0).any(axis=0)
+        for c in range(out.shape[1]):
+            out[r, c] = band[cols[0, c] : cols[1, c]].any()
+
+
 index_events: Callable[..., int]
 count_off_sensor: Callable[..., int]
 scatter_ones: Callable[..., Any]
 scatter_latest: Callable[..., Any]
+any_cells: Callable[..., Any]
 
 if njit is not None:
 
@@ -101,13 +118,32 @@ if njit is not None:
             value = packed_xy[i]
             latest[(value >> 16) * width_px + (value & 0xFFFF)] = t_us[i]
 
+    @njit(cache=True, nogil=True, boundscheck=False)  # type: ignore[untyped-decorator]
+    def _any_cells_numba(on: Any, rows: Any, cols: Any, out: Any) -> None:
+        # Branch-free ORs, rows of a cell first (a loop the compiler vectorises), then columns.
+        width = on.shape[1]
+        band = np.empty(width, dtype=np.uint8)
+        for r in range(out.shape[0]):
+            band[:] = 0
+            for y in range(rows[0, r], rows[1, r]):
+                for x in range(width):
+                    band[x] |= on[y, x] != 0
+            for c in range(out.shape[1]):
+                hit = 0
+                for x in range(cols[0, c], cols[1, c]):
+                    hit |= band[x]
+                out[r, c] = hit
+
     index_events, count_off_sensor = _index_numba, _count_off_numba
     scatter_ones, scatter_latest = _scatter_ones_numba, _scatter_latest_numba
+    any_cells = _any_cells_numba
 else:  # pragma: no cover
-    index_events, scatter_ones, scatter_latest = (
+    count_off_sensor = _count_off_python
+    index_events, scatter_ones, scatter_latest, any_cells = (
         _index_python,
         _scatter_ones_python,
         _scatter_latest_python,
+        _any_cells_python,
     )
 
 
@@ -119,3 +155,7 @@ def warm_up() -> None:
     count_off_sensor(xy, 1, 1)
     scatter_ones(xy, 1, np.zeros(1, dtype=np.uint8))
     scatter_latest(xy, np.zeros(1, dtype=np.int64), 1, np.zeros(1, dtype=np.int64))
+    cells = np.array([[0], [1]], dtype=np.intp)
+    for image in (np.zeros((1, 1), np.uint8), np.zeros((2, 2), np.uint8)[::2, ::2]):
+        # A crop of the sensor image is a strided view: numba compiles that layout apart.
+        any_cells(image, cells, cells, np.zeros((1, 1), dtype=np.uint8))

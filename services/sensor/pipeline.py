@@ -102,7 +102,7 @@ class BehiPipeline:
         """Close every window that ends at or before now_us (all events before it were fed)."""
         frames = []
         while (end_us := self.next_end_us()) is not None and end_us <= now_us:
-            image = self.accumulator.image(end_us)
+            image = self.accumulator.image(end_us, copy=False)  # cropped and resized at once
             last_us = self.accumulator.last_event_us
             window_start_us = (
                 self._trigger_us

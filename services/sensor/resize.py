@@ -13,11 +13,13 @@ and drops most of a thin diagonal. bench/bench_behi.py measures it.
 
 from __future__ import annotations
 
+import functools
 from typing import Any, Literal
 
 import numpy as np
 import numpy.typing as npt
 
+from services.sensor.kernels import HAVE_NUMBA, any_cells
 from shared.errors import EvcatcherError
 
 ResizeMethod = Literal["maxpool", "area", "nearest"]
@@ -28,12 +30,22 @@ class ResizeError(EvcatcherError):
     """An image or size that cannot be resized: wrong shape, size or method."""
 
 
+@functools.lru_cache(maxsize=64)
 def cell_bounds(source_px: int, size_px: int) -> tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]]:
-    """First and one-past-last source index of each of size_px cells: two (size_px,) intp arrays."""
+    """First and one-past-last source index of each of size_px cells: two (size_px,) intp
+    arrays (read-only: they are cached, the live sensor asks every 10 ms)."""
     i = np.arange(size_px, dtype=np.intp)
     low = (i * source_px) // size_px
     high = -((-(i + 1) * source_px) // size_px)  # ceil without floats
+    low.flags.writeable = False
+    high.flags.writeable = False
     return low, high
+
+
+@functools.lru_cache(maxsize=64)
+def _bounds(source_px: int, size_px: int) -> npt.NDArray[np.intp]:
+    """cell_bounds as one (2, size_px) array, the compiled kernel's form."""
+    return np.stack(cell_bounds(source_px, size_px))
 
 
 def _check(values: npt.NDArray[Any], size_px: int) -> None:
@@ -104,6 +116,11 @@ def resize_binary(
         return on[..., rows[:, None], cols[None, :]].view(np.uint8)
     if method == "area":
         return resize_area(on, size_px)
+    if image.ndim == 2 and HAVE_NUMBA and image.dtype in (np.uint8, np.bool_):
+        # The live sensor's path: one compiled pass over the crop, no temporaries.
+        out = np.empty((size_px, size_px), dtype=np.uint8)
+        any_cells(image, _bounds(image.shape[0], size_px), _bounds(image.shape[1], size_px), out)
+        return out
     return _cell_any(_cell_any(on, size_px, axis=-2), size_px, axis=-1).view(np.uint8)
 
 

@@ -70,7 +70,7 @@ def _any_cells_python(
     on: (H, W) uint8 or bool; rows (2, S) and cols (2, S) intp cell bounds; out (S, S) uint8.
     """
     for r in range(out.shape[0]):
-        band = np.asarray(on[rows[0, r] : rows[1, r]] != 0).any(axis=0)
+        band: npt.NDArray[np.bool_] = np.any(on[rows[0, r] : rows[1, r]] != 0, axis=0)
         for c in range(out.shape[1]):
             out[r, c] = band[cols[0, c] : cols[1, c]].any()
 

@@ -23,6 +23,7 @@ from types import TracebackType
 
 import zenoh
 
+from shared.cli import USER_ERROR_EXIT
 from shared.config import RigConfig
 from shared.errors import EvcatcherError
 from shared.keys import Keys
@@ -84,6 +85,8 @@ class Host:
         # Supervision: restarts per service, and the thread that does them.
         self.restarts: dict[str, int] = {}
         self._supervise = supervise
+        # Services the supervisor stopped restarting (they exited with a configuration error).
+        self.given_up: set[str] = set()
         self._stopping = threading.Event()
         self._supervisor: threading.Thread | None = None
         self._spawned_s: dict[str, float] = {}
@@ -148,7 +151,18 @@ class Host:
             now = time.monotonic()
             for service, process in list(self.processes.items()):
                 code = process.poll()
-                if code is None:
+                if code is None or service in self.given_up:
+                    continue
+                if code == USER_ERROR_EXIT:
+                    # A configuration error (a bad model path, a missing device) comes back on
+                    # every restart: say so once and leave the service down.
+                    self.given_up.add(service)
+                    log.error(
+                        "%s: %s exited with a configuration error; not restarting it%s",
+                        self.host,
+                        service,
+                        self._log_hint([service]),
+                    )
                     continue
                 if service not in due:
                     lived_s = now - self._spawned_s.get(service, now)

@@ -65,6 +65,10 @@ def service_arguments(
     return args, config_from_args(args)
 
 
+# A service's exit code for a user error: a bad setting, model file, endpoint or device.
+USER_ERROR_EXIT = 2
+
+
 def run_main(main: Callable[[], int], *, service: str) -> int:
     """Run a service's main: a user error (bad setting, model file, endpoint) is one clear
     line and exit code 2, not a traceback."""
@@ -72,4 +76,4 @@ def run_main(main: Callable[[], int], *, service: str) -> int:
         return main()
     except EvcatcherError as error:
         print(f"evcatcher-{service}: error: {error}", file=sys.stderr)
-        return 2
+        return USER_ERROR_EXIT

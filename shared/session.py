@@ -24,6 +24,7 @@ import zenoh
 from shared.config import SERVICE_NAMES, NetworkSettings, RigConfig
 from shared.errors import EvcatcherError
 from shared.keys import Keys
+from shared.wire import MAX_PAYLOAD_BYTES
 
 # An identity that is no service: tools an operator runs (an e-stop button, a console).
 OPERATOR = "operator"
@@ -235,6 +236,9 @@ def _base_config(network: NetworkSettings) -> zenoh.Config:
     except Exception as error:  # zenoh raises ZError with the parser's message
         raise SessionError(f"zenoh configuration {network.zenoh_config_file}: {error}") from None
     conf.insert_json5("scouting/multicast/enabled", json.dumps(network.multicast_scouting))
+    # zenoh would reassemble messages up to 1 GiB before a service could refuse them; no
+    # message of ours is larger than the wire's own limit.
+    conf.insert_json5("transport/link/rx/max_message_size", json.dumps(MAX_PAYLOAD_BYTES))
     return conf
 
 

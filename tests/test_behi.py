@@ -440,3 +440,31 @@ def test_compiled_and_numpy_max_pool_kernels_agree() -> None:
     _any_cells_python(crop, rows, cols, reference)
     np.testing.assert_array_equal(compiled, reference)
     np.testing.assert_array_equal(compiled, _cells_brute(crop, 128, "max"))
+
+
+def test_warm_up_compiles_every_layout_the_live_pipeline_uses() -> None:
+    """A kernel compiled on the first live BEHI stalls it by 70-300 ms: enough to lose a shot."""
+    from services.sensor import kernels
+    from services.sensor.events import EVENT_DTYPE
+    from services.sensor.pipeline import BehiPipeline
+    from shared.config import BehiSettings
+
+    kernels.warm_up()
+    dispatchers = [
+        kernels.index_events,
+        kernels.count_off_sensor,
+        kernels.scatter_ones,
+        kernels.scatter_latest,
+        kernels.any_cells,
+    ]
+    before = [len(d.signatures) for d in dispatchers]
+    for window in ("since_trigger", "sliding"):
+        pipeline = BehiPipeline(
+            BehiSettings(window=window), width_px=640, height_px=480, max_count=2
+        )
+        pipeline.trigger(0, 0)
+        events = np.zeros(3, EVENT_DTYPE)
+        events["t_us"], events["x"], events["y"] = [1, 2, 3], 300, 100
+        pipeline.feed(events)
+        assert len(pipeline.advance(20_000)) == 2
+    assert [len(d.signatures) for d in dispatchers] == before

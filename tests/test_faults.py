@@ -462,3 +462,36 @@ def test_watchdog_refuses_commands_until_heartbeats_return(tmp_path: Path) -> No
             assert moves_after(n)
         finally:
             beats.stop()
+
+
+def test_supervisor_restarts_a_crash_but_not_a_configuration_error(
+    tmp_path: Path, tiny_onnx: Path
+) -> None:
+    model = tmp_path / "model.onnx"
+    model.write_bytes(tiny_onnx.read_bytes())
+    port = free_port()
+    overrides = [
+        f'hosts.local.network.listen=["tcp/127.0.0.1:{port}"]',
+        'hosts.local.services=["infer"]',
+        f'infer.model_path="{model}"',
+        f"behi.input_size_px={TINY_SIZE_PX}",
+    ]
+    config = load_config(overrides=overrides)
+    with Host(
+        config,
+        host="local",
+        config_args=[f"--set={o}" for o in overrides],
+        log_dir=tmp_path / "logs",
+        supervise=True,
+    ) as host:
+        first = host.processes["infer"].pid
+        os.kill(first, signal.SIGKILL)
+        assert until(lambda: host.restarts.get("infer", 0) == 1, 10.0)
+        host.wait_until_up()  # the crash is restarted and comes back
+        # Now the model is gone: the next restart fails with a configuration error (exit 2).
+        model.unlink()
+        os.kill(host.processes["infer"].pid, signal.SIGKILL)
+        assert until(lambda: "infer" in host.given_up, 20.0)
+        assert host.processes["infer"].poll() == 2
+        assert host.restarts["infer"] == 2  # given up after that one failed, not again
+    assert log_has(tmp_path / "logs" / "infer.log", "model file not found")

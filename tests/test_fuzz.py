@@ -290,6 +290,11 @@ class FuzzReport:
     def total(self, key: str) -> int:
         return sum(self.sent.get(key, Counter()).values())
 
+    def delivered(self, key: str) -> int:
+        """The payloads a service can see: zenoh's transport refuses the huge ones
+        (`transport/link/rx/max_message_size` is the wire's MAX_PAYLOAD_BYTES)."""
+        return self.total(key) - self.sent.get(key, Counter())["huge"]
+
 
 def fuzz_stack(
     session: zenoh.Session, keys: Keys, *, per_key: int, huge_per_key: int, seed: int
@@ -388,14 +393,14 @@ class StatsWatch:
 def malformed_accounted(
     before: dict[str, ServiceStats], after: dict[str, ServiceStats], report: FuzzReport
 ) -> dict[tuple[str, str], tuple[int, int]]:
-    """(service, key) -> (malformed counted during the fuzz, payloads sent) for every key a
-    service subscribes to and the fuzz covered."""
+    """(service, key) -> (malformed counted during the fuzz, payloads delivered) for every key
+    a service subscribes to and the fuzz covered."""
     out = {}
     for service, stats in after.items():
         for key in stats.received:
             if key in report.sent:
                 was = before[service].malformed.get(key, 0) if service in before else 0
-                out[(service, key)] = (stats.malformed.get(key, 0) - was, report.total(key))
+                out[(service, key)] = (stats.malformed.get(key, 0) - was, report.delivered(key))
     return out
 
 

@@ -55,6 +55,18 @@ def _state(policy: TriggerPolicy) -> str:
     return policy.state
 
 
+def test_hardware_commits_on_the_last_behi_when_one_was_dropped() -> None:
+    import dataclasses
+
+    policy = HardwarePolicy(EstimateSettings(), behi_count=12)
+    policy.on_trigger(TRIGGER_S)
+    preds = [dataclasses.replace(p, index=i) for i, p in enumerate(_stream(12, sigma_m=0.01))]
+    del preds[5]  # infer dropped BEHI 5 under a backlog
+    decisions = _feed(policy, preds)
+    assert [(i, d.n_predictions) for i, d in decisions] == [(10, 11)]
+    assert decisions[0][1].x_impact_m == pytest.approx(X0_M + VX_MPS * IMPACT_S, abs=0.02)
+
+
 def test_hardware_commits_at_the_twelfth_prediction() -> None:
     policy = HardwarePolicy(EstimateSettings(), behi_count=12)
     preds = _stream(20, sigma_m=0.01)

@@ -19,13 +19,19 @@ def run(args: argparse.Namespace) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    with Host(config, host=args.host, config_args=config_args, log_dir=args.logs) as host:
+    supervise = not args.no_supervise
+    with Host(
+        config, host=args.host, config_args=config_args, log_dir=args.logs, supervise=supervise
+    ) as host:
         print(
             f"{args.host}: {', '.join(host.services)} up (rig {config.name}); Ctrl-C to stop",
             file=sys.stderr,
         )
         while not stop.wait(0.5):
-            dead = [name for name, p in host.processes.items() if p.poll() is not None]
+            if supervise:
+                dead = sorted(host.given_up)  # the rest are restarted by the supervisor
+            else:
+                dead = [name for name, p in host.processes.items() if p.poll() is not None]
             if dead:
                 print(f"{', '.join(dead)} exited; stopping the host", file=sys.stderr)
                 return 1
@@ -46,4 +52,9 @@ def register(parser: argparse.ArgumentParser) -> None:
         help="override one setting (repeatable)",
     )
     parser.add_argument("--logs", type=Path, default=None, help="write each service's log here")
+    parser.add_argument(
+        "--no-supervise",
+        action="store_true",
+        help="stop the host when a service dies instead of restarting it (with a back-off)",
+    )
     parser.set_defaults(run=run)

@@ -64,16 +64,22 @@ class PredictionLike(Protocol):
     def sigma_m(self) -> float: ...
     @property
     def ttc_s(self) -> float: ...
+    @property
+    def index(self) -> int: ...
 
 
 @dataclass(frozen=True, slots=True)
 class Prediction:
-    """A BEHI's time (rig clock), the ball's x, its sigma and the time to collision."""
+    """A BEHI's time (rig clock), the ball's x, its sigma and the time to collision.
+
+    `index` is the BEHI's number in its shot (0, 1, ...), -1 when unknown.
+    """
 
     t_s: float
     x_m: float
     sigma_m: float
     ttc_s: float
+    index: int = -1
 
 
 @dataclass(frozen=True, slots=True)
@@ -283,7 +289,9 @@ class HardwarePolicy(_ShotPolicy):
         super().__init__(settings, reach=reach)
 
     def _after_prediction(self, pred: PredictionLike, *, accepted: bool) -> Decision | None:
-        if self._n_received < self._behi_count:
+        # The batch is complete with its last BEHI, even if infer dropped one before it
+        # (a backlog): waiting for a count that never comes would lose the whole shot.
+        if self._n_received < self._behi_count and pred.index < self._behi_count - 1:
             return None
         estimate = self.current_estimate()
         if estimate is None:

@@ -89,10 +89,12 @@ class EstimateService:
         runtime.subscribe(keys.prediction, PredictionMessage, self.on_prediction)
 
     def _seconds(self, t_us: int) -> float:
-        """Rig-clock us as seconds since the first time this service saw.
+        """Rig-clock us as seconds since the current shot's base (its trigger or first input).
 
         Seconds since 1970 as float64 keep only ~0.2 us; a fit extrapolated 40x from three
-        points turns that into micrometres. The policy works in these small numbers.
+        points turns that into micrometres. The policy works in these small numbers, and the
+        base moves with every shot, so one absurd time (a bad clock, a forged message) costs
+        at most its own shot the precision.
         """
         if self._base_us is None:
             self._base_us = t_us
@@ -106,6 +108,7 @@ class EstimateService:
         with self._lock:
             self._shot_id = start.shot_id
             self._last_input_s = time.monotonic()
+            self._base_us = start.trigger_us  # a trigger opens a new shot: rebase on it
             self.policy.on_trigger(self._seconds(start.trigger_us))
 
     def on_prediction(self, message: PredictionMessage) -> None:
@@ -117,6 +120,7 @@ class EstimateService:
                 if self.policy.state == "open" and self._shot_id >= 0:
                     return  # a straggler from an older shot
                 self._shot_id = message.shot_id
+                self._base_us = message.t_us
                 self.policy.reset()
             self._last_stamps = message.stamps
             self._last_input_s = time.monotonic()
@@ -127,6 +131,7 @@ class EstimateService:
                     x_m=message.x_m,
                     sigma_m=message.sigma_m,
                     ttc_s=message.ttc_s,
+                    index=message.index,
                 )
             )
             if decision is not None:

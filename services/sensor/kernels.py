@@ -150,12 +150,19 @@ else:  # pragma: no cover
 @functools.cache
 def warm_up() -> None:
     """Compile (or load from numba's cache) every kernel now, not on the first live BEHI."""
-    xy = np.zeros(1, dtype=np.uint32)
-    index_events(xy, 1, 1, np.zeros(1, dtype=np.intp))
-    count_off_sensor(xy, 1, 1)
-    scatter_ones(xy, 1, np.zeros(1, dtype=np.uint8))
-    scatter_latest(xy, np.zeros(1, dtype=np.int64), 1, np.zeros(1, dtype=np.int64))
+    # Coordinates and times come contiguous, or as strided views of the event records.
+    for step in (1, 2):
+        xy = np.zeros(2 * step, dtype=np.uint32)[::step]
+        t_us = np.zeros(2 * step, dtype=np.int64)[::step]
+        index_events(xy, 1, 1, np.zeros(2, dtype=np.intp))
+        count_off_sensor(xy, 1, 1)
+        scatter_ones(xy, 1, np.zeros(1, dtype=np.uint8))
+        scatter_latest(xy, t_us, 1, np.zeros(1, dtype=np.int64))
     cells = np.array([[0], [1]], dtype=np.intp)
-    for image in (np.zeros((1, 1), np.uint8), np.zeros((2, 2), np.uint8)[::2, ::2]):
-        # A crop of the sensor image is a strided view: numba compiles that layout apart.
+    frozen = np.zeros((2, 3), np.uint8)
+    frozen.flags.writeable = False
+    # numba compiles each layout apart: a contiguous image, a crop (a strided view) of a
+    # writable one, and the live sensor's crop of the accumulator's read-only view (a
+    # compile on the first live BEHI took long enough to lose the first shot).
+    for image in (frozen.copy(), np.zeros((2, 3), np.uint8)[:, :2], frozen[:, :2]):
         any_cells(image, cells, cells, np.zeros((1, 1), dtype=np.uint8))

@@ -1,0 +1,84 @@
+"""The estimate service's own logic, driven through a stand-in runtime (no zenoh)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import pytest
+
+from services.estimate.service import EstimateService
+from shared.config import RigConfig
+from shared.keys import Keys
+from shared.messages import Prediction, RailCommand, ShotStart
+
+
+class _Publisher:
+    def __init__(self, sent: list[Any]) -> None:
+        self.sent = sent
+
+    def put(self, message: Any) -> None:
+        self.sent.append(message)
+
+
+class FakeRuntime:
+    """What EstimateService uses of a ServiceRuntime: config, keys, publishers, handlers."""
+
+    def __init__(self, config: RigConfig) -> None:
+        self.config = config
+        self.keys = Keys(config.name)
+        self.host = "local"
+        self.sent: list[Any] = []
+        self.handlers: dict[str, Callable[[Any], None]] = {}
+
+    def publisher(self, key: str, *, express: bool = True) -> _Publisher:
+        return _Publisher(self.sent)
+
+    def subscribe(self, key: str, kind: type, handler: Callable[[Any], None]) -> None:
+        self.handlers[key] = handler
+
+    def count(self, kind: str, key: str, n: int = 1) -> None:
+        pass
+
+    def record_latency(self, stage: str, ms: float) -> None:
+        pass
+
+
+def _shot(runtime: FakeRuntime, shot_id: int, trigger_us: int) -> RailCommand:
+    runtime.handlers[runtime.keys.shot_start](
+        ShotStart(shot_id=shot_id, trigger_us=trigger_us, source="sim", wall_ns=0)
+    )
+    for index in range(12):
+        t_us = trigger_us + (index + 1) * 10_000
+        runtime.handlers[runtime.keys.prediction](
+            Prediction(
+                shot_id=shot_id,
+                index=index,
+                t_us=t_us,
+                elapsed_s=(index + 1) * 0.01,
+                x_m=0.01 + 0.5 * (t_us - trigger_us) / 1e6,
+                sigma_m=0.01,
+                ttc_s=0.3 - (index + 1) * 0.01,
+            )
+        )
+    commands = [m for m in runtime.sent if isinstance(m, RailCommand) and m.shot_id == shot_id]
+    assert len(commands) == 1
+    return commands[0]
+
+
+def test_one_absurd_time_costs_no_later_shot_its_precision() -> None:
+    runtime = FakeRuntime(RigConfig())
+    EstimateService(runtime, rail_table=None)  # type: ignore[arg-type]
+    now_us = 1_765_000_000_000_000
+    # A forged trigger far in the future opens (and loses) a shot of its own...
+    runtime.handlers[runtime.keys.shot_start](
+        ShotStart(shot_id=0, trigger_us=2**62, source="sim", wall_ns=0)
+    )
+    # ...and the next real shot is estimated as precisely as on a fresh service.
+    command = _shot(runtime, 1, now_us)
+    fresh = FakeRuntime(RigConfig())
+    EstimateService(fresh, rail_table=None)  # type: ignore[arg-type]
+    reference = _shot(fresh, 1, now_us)
+    assert command.target_x_m == pytest.approx(0.01 + 0.5 * 0.3, abs=1e-6)
+    assert command.target_x_m == pytest.approx(reference.target_x_m, abs=1e-9)
+    assert command.issued_us == reference.issued_us

@@ -5,5 +5,7 @@ services:
     command: ["up", "deploy/jetson-laptop.toml", "--host", "jetson"]
     network_mode: host
     stop_signal: SIGINT
+    # The TLS certificates, keys and logins of deploy/jetson-laptop.toml (docs/security.md).
+    volumes: ["/etc/evcatcher/pki:/etc/evcatcher/pki:ro"]
     devices: ["/dev/gpiochip0:/dev/gpiochip0", "/dev/bus/usb:/dev/bus/usb"]
     restart: on-failure

@@ -11,19 +11,18 @@ from typing import Any
 import numpy as np
 import pytest
 
+from services.sensor.aedat_source import AedatSource, write_recording
 from services.sensor.dataset.format import ShotRecord, open_dataset
 from services.sensor.dataset.generate import generate_dataset, simulate_shot
 from services.sensor.dvxplorer import ClockMapper, DvxplorerSource
 from services.sensor.events import Events, empty_events, make_events
 from services.sensor.sim.camera import Camera
 from services.sensor.sources import (
-    AedatSource,
     DatasetSource,
     EventSource,
     SourceBatch,
     SourceError,
     shots_timeline,
-    write_recording,
 )
 from services.sensor.triggers import ActivityTrigger
 from shared.config import ConfigError, RigConfig, load_config, parse_config

@@ -12,6 +12,7 @@ its start input rises. A move is therefore:
 After a shot the driver sends the centre record `rail.return_delay_s` after the planned
 arrival, as the simulated rail returns, and takes no new shot until MC says it is back.
 Wiring and what was (and was not) confirmed about the CMMP-AS inputs: docs/wiring.md.
+Requesting, reading and writing the lines: services/actuate/festo_lines.py.
 
 The CMMP-AS reports no position over these lines, so `state_at` is the planned motion of the
 commanded records (the same plan as SimRail's), not a measurement; MC only confirms that a
@@ -20,8 +21,6 @@ move ended, within the planned time plus `motion_timeout_s` or the driver faults
 
 from __future__ import annotations
 
-import errno
-import importlib
 import logging
 import math
 import threading
@@ -32,6 +31,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from services.actuate.festo_lines import FestoError, FestoLines, load_gpiod
 from services.actuate.planner import FloatArray
 from services.actuate.records import PositionRecords
 from services.actuate.sim_rail import RailBusyError, RailHaltedError, RailShot, SimRail
@@ -40,16 +40,10 @@ from shared.errors import EvcatcherError
 
 log = logging.getLogger("evcatcher.actuate.festo")
 
-CONSUMER = "evcatcher-festo"
-
 # Slices of a wait on edge events, so a halt or close is noticed within this.
 _POLL_S = 0.02
 # How long halt and close wait for the background follower to notice.
 _JOIN_S = 2.0
-
-
-class FestoError(EvcatcherError):
-    """The controller or its lines misbehave: busy lines, no ready, an error output."""
 
 
 class FestoTimeoutError(FestoError):
@@ -122,20 +116,8 @@ class FestoRail:
         self._records = PositionRecords(rail)
         self._plan = SimRail(rail, self._records)
         self._check_settings()
-        gpiod = self._load(gpiod_module)
-        value = gpiod.line.Value
-        self._active = value.ACTIVE
-        self._inactive = value.INACTIVE
-        self._bits = festo.record_bit_lines
-        # _check_settings made sure these are set.
-        self._start_line = int(festo.start_line or 0)
-        self._enable_line = int(festo.enable_line or 0)
-        self._mc_line = int(festo.motion_complete_line or 0)
-        self._outputs = [*self._bits, self._start_line, self._enable_line]
-        if festo.stop_line is not None:
-            self._outputs.append(festo.stop_line)
-        self._request = self._request_lines(gpiod)
-        self._io = threading.Lock()
+        # _check_settings made sure the lines FestoLines needs are set.
+        self._lines = FestoLines(festo, load_gpiod(gpiod_module))
         self._lock = threading.RLock()
         self._stop = threading.Event()
         self._worker: threading.Thread | None = None
@@ -189,114 +171,27 @@ class FestoRail:
                 f"{festo.first_record} .. {last}"
             )
 
-    def _load(self, gpiod_module: Any | None) -> Any:
-        if gpiod_module is not None:
-            return gpiod_module
-        try:
-            gpiod = importlib.import_module("gpiod")
-        except ImportError:
-            raise FestoError(
-                "actuate.driver = 'festo' needs libgpiod v2's Python package: "
-                "pip install 'evcatcher[hardware]'"
-            ) from None
-        if not hasattr(gpiod, "request_lines"):
-            raise FestoError(
-                "the installed gpiod is the libgpiod v1 API (Debian's python3-libgpiod); "
-                "install the v2 package: pip install 'gpiod>=2.1'"
-            )
-        return gpiod
-
-    def _request_lines(self, gpiod: Any) -> Any:
-        festo = self._festo
-        line = gpiod.line
-        output = gpiod.LineSettings(
-            direction=line.Direction.OUTPUT,
-            active_low=festo.outputs_active_low,
-            output_value=line.Value.INACTIVE,
-        )
-        watched = gpiod.LineSettings(
-            direction=line.Direction.INPUT,
-            edge_detection=line.Edge.BOTH,
-            active_low=festo.inputs_active_low,
-        )
-        config: dict[Any, Any] = {tuple(self._outputs): output}
-        config[self._mc_line] = watched
-        if festo.error_line is not None:
-            config[festo.error_line] = watched
-        if festo.ready_line is not None:
-            config[festo.ready_line] = gpiod.LineSettings(
-                direction=line.Direction.INPUT, active_low=festo.inputs_active_low
-            )
-        try:
-            return gpiod.request_lines(festo.chip_path, config=config, consumer=CONSUMER)
-        except OSError as error:
-            raise FestoError(self._request_error(gpiod, error)) from None
-
-    def _request_error(self, gpiod: Any, error: OSError) -> str:
-        chip = self._festo.chip_path
-        if error.errno == errno.ENOENT:
-            return f"festo.chip_path: no GPIO chip at {chip} (list the chips with `gpiodetect`)"
-        if error.errno in (errno.EACCES, errno.EPERM):
-            return (
-                f"festo.chip_path: no permission to open {chip}; add the user to the chip's "
-                "group (ls -l /dev/gpiochip*) or install a udev rule"
-            )
-        if error.errno in (errno.ENODEV, errno.ENOTTY):
-            return f"festo.chip_path: {chip} is not a GPIO character device"
-        if error.errno != errno.EBUSY:
-            return f"festo: requesting the lines on {chip} failed: {error}"
-        # The kernel says only "busy": ask for each line alone to name the held ones.
-        busy = []
-        for name, offset in self._festo.lines().items():
-            try:
-                gpiod.request_lines(chip, config={offset: None}, consumer=CONSUMER).release()
-            except OSError as probe:
-                if probe.errno == errno.EBUSY:
-                    busy.append(f"festo.{name} (line {offset})")
-        held = ", ".join(busy) if busy else "some of the festo lines"
-        return (
-            f"{held} on {chip}: busy, held by another process or driver "
-            "(`gpioinfo` shows the consumer); stop it or rewire to free lines"
-        )
-
-    # -- line helpers ---------------------------------------------------------------------
-
-    def _set(self, levels: dict[int, bool]) -> None:
-        with self._io:
-            self._request.set_values(
-                {offset: self._active if on else self._inactive for offset, on in levels.items()}
-            )
-
-    def _read(self, offset: int) -> bool:
-        with self._io:
-            return bool(self._request.get_value(offset) == self._active)
-
-    def _all_off(self) -> None:
-        self._set(dict.fromkeys(self._outputs, False))
-
-    def _drain(self) -> None:
-        while self._request.wait_edge_events(0):
-            self._request.read_edge_events()
+    # -- controller inputs and enable -----------------------------------------------------
 
     def _check_error_line(self) -> None:
         offset = self._festo.error_line
-        if offset is not None and self._read(offset):
+        if offset is not None and self._lines.read(offset):
             raise FestoError(
                 f"the controller reports an error (festo.error_line {offset} is active): read "
                 "the CMMP-AS display or FCT's error log, acknowledge the error, then restart"
             )
 
     def _drive_enable(self) -> None:
-        run = {self._enable_line: True}
+        run = {self._lines.enable_line: True}
         if self._festo.stop_line is not None:
             run[self._festo.stop_line] = True
-        self._set(run)
+        self._lines.set(run)
 
     def _wait_ready(self) -> None:
         festo = self._festo
         if festo.ready_line is not None:
             deadline = time.monotonic() + festo.ready_timeout_s
-            while not self._read(festo.ready_line):
+            while not self._lines.read(festo.ready_line):
                 if time.monotonic() >= deadline:
                     raise FestoError(
                         f"the controller is not ready {festo.ready_timeout_s:g} s after enable "
@@ -312,28 +207,22 @@ class FestoRail:
     def _start(self, record: int) -> tuple[bool, float]:
         """Record bits, settle, strobe; returns (MC active before, strobe rise monotonic s)."""
         festo = self._festo
-        self._drain()
+        lines = self._lines
+        lines.drain()
         self._check_error_line()
-        mc_was_active = self._read(self._mc_line)
-        bits = record_bits(record, len(self._bits))
-        with self._io:
-            if self._stop.is_set():
-                raise _InterruptedError
-            self._request.set_values(
-                {
-                    offset: self._active if bit else self._inactive
-                    for offset, bit in zip(self._bits, bits, strict=True)
-                }
-            )
+        mc_was_active = lines.read(lines.mc_line)
+        bit_lines = lines.record_bit_lines
+        bits = record_bits(record, len(bit_lines))
+        levels = {offset: bool(bit) for offset, bit in zip(bit_lines, bits, strict=True)}
+        if lines.set_unless(levels, self._stop) is None:
+            raise _InterruptedError
         if self._stop.wait(festo.settle_s):
             raise _InterruptedError
-        with self._io:
-            if self._stop.is_set():
-                raise _InterruptedError
-            self._request.set_value(self._start_line, self._active)
-            rise_s = time.monotonic()
+        rise_s = lines.set_unless({lines.start_line: True}, self._stop)
+        if rise_s is None:
+            raise _InterruptedError
         self._stop.wait(festo.strobe_s)
-        self._set({self._start_line: False})
+        lines.set({lines.start_line: False})
         if self._stop.is_set():
             raise _InterruptedError
         return mc_was_active, rise_s
@@ -343,7 +232,8 @@ class FestoRail:
     ) -> None:
         """Wait for MC to drop (unless it was already low), then to come back."""
         festo = self._festo
-        mc = self._mc_line
+        lines = self._lines
+        mc = lines.mc_line
         acked = not mc_was_active
         while True:
             deadline = done_deadline_s if acked else min(ack_deadline_s, done_deadline_s)
@@ -363,9 +253,9 @@ class FestoRail:
                 )
             if self._stop.is_set():
                 raise _InterruptedError
-            if not self._request.wait_edge_events(min(deadline - now, _POLL_S)):
+            if not lines.wait_edge_events(min(deadline - now, _POLL_S)):
                 continue
-            for event in self._request.read_edge_events():
+            for event in lines.read_edge_events():
                 rising = event.event_type == event.Type.RISING_EDGE
                 if event.line_offset == festo.error_line and rising:
                     self._check_error_line()
@@ -384,7 +274,7 @@ class FestoRail:
             ack_deadline_s=rise_s + self._festo.start_ack_timeout_s,
             done_deadline_s=rise_s + timeout_s,
         )
-        self._set(dict.fromkeys(self._bits, False))
+        self._lines.set(dict.fromkeys(self._lines.record_bit_lines, False))
         log.info("%s: record %d done", what, record)
 
     # -- the Rail interface ---------------------------------------------------------------
@@ -494,7 +384,7 @@ class FestoRail:
                 ack_deadline_s=follow.ack_deadline_s,
                 done_deadline_s=follow.done_deadline_s,
             )
-            self._set(dict.fromkeys(self._bits, False))
+            self._lines.set(dict.fromkeys(self._lines.record_bit_lines, False))
             if follow.return_strobe_s is None:
                 return
             if self._stop.wait(max(0.0, follow.return_strobe_s - time.monotonic())):
@@ -509,7 +399,7 @@ class FestoRail:
         except FestoError as error:
             self._fault = error
             log.error("rail fault: %s", error)
-            self._set(dict.fromkeys(self._bits, False))
+            self._lines.set(dict.fromkeys(self._lines.record_bit_lines, False))
 
     def state_at(self, t_s: npt.ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Planned carriage position, velocity and acceleration at rig times t_s.
@@ -532,7 +422,7 @@ class FestoRail:
 
     def motion_complete(self) -> bool:
         """The controller's motion-complete output, read back now."""
-        return self._read(self._mc_line)
+        return self._lines.read(self._lines.mc_line)
 
     def wait_idle(self, timeout_s: float) -> bool:
         """Wait until the last shot's background sequence has ended; False on timeout."""
@@ -594,7 +484,7 @@ class FestoRail:
         """
         t_s = _check_time(t_s)
         self._stop.set()
-        self._all_off()
+        self._lines.all_off()
         worker = self._worker
         if worker is not None and worker is not threading.current_thread():
             worker.join(_JOIN_S)
@@ -644,7 +534,7 @@ class FestoRail:
         if worker is not None and worker is not threading.current_thread():
             worker.join(_JOIN_S)
         try:
-            self._all_off()
+            self._lines.all_off()
         finally:
             self._closed = True
-            self._request.release()
+            self._lines.release()

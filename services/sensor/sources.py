@@ -7,7 +7,8 @@ then can close). Each source maps its clock onto the host's:
 
 - sim: shot i is simulated when asked (`fire`) and launched 20 ms later on the wall clock;
 - dataset: the shots of a dataset (or one shot file), back to back, `shot_gap_s` apart;
-- aedat4: a recording shifted by (wall time at playback start - first timestamp);
+- aedat4 (aedat_source.py): a recording shifted by (wall time at playback start - first
+  timestamp);
 - dvxplorer: a live camera (dvxplorer.py), mapped by `ClockMapper` (a running minimum of
   arrival - event time).
 
@@ -29,7 +30,6 @@ from typing import Any, Literal
 
 import numpy as np
 
-from services.sensor.dataset.aedat import AEDAT4_SUFFIX, event_store
 from services.sensor.dataset.format import DatasetError, ShotRecord, open_dataset, read_shot
 from services.sensor.events import EVENT_DTYPE, Events, empty_events, validate_events
 from shared.config import RigConfig, SourceSettings
@@ -419,145 +419,6 @@ class DatasetSource(EventSource):
         return timeline.release(min(timeline.clock(), self._end_us))
 
 
-class AedatSource(EventSource):
-    """An AEDAT4 recording (dv-processing's MonoCameraRecording), replayed on the host clock.
-
-    The recording is shifted by (wall time at the first read - its first timestamp). Its
-    trigger stream, when it has one (`write_recording` writes one), is the source trigger.
-    """
-
-    name = "aedat4"
-    is_replay = True
-
-    def __init__(
-        self,
-        config: RigConfig,
-        *,
-        clock: Callable[[], int] = wall_us,
-        sleep: Callable[[float], None] = time.sleep,
-    ) -> None:
-        import dv_processing as dv
-
-        settings = config.source
-        assert settings.path is not None
-        self.path = path = Path(settings.path)
-        if not path.is_file():
-            raise SourceError(f"source.path: recording {path} does not exist")
-        try:
-            self._recording = dv.io.MonoCameraRecording(str(path))
-            if not self._recording.isEventStreamAvailable():
-                raise SourceError(f"source.path: {path} holds no event stream")
-            resolution = self._recording.getEventResolution()
-            if resolution is None:
-                raise SourceError(f"source.path: {path} does not state its event resolution")
-            self.width_px, self.height_px = check_size(
-                f"recording {path}", (int(resolution[0]), int(resolution[1])), config
-            )
-            self.first_us = int(self._recording.getTimeRange()[0])
-            self.has_trigger = bool(self._recording.isTriggerStreamAvailable())
-            triggers: list[int] = []
-            while self.has_trigger and (batch := self._recording.getNextTriggerBatch()) is not None:
-                triggers += [int(t.timestamp) for t in batch if t.type.name in PULSE_TYPES]
-        except RuntimeError as error:
-            raise SourceError(
-                f"source.path: {path} is not a readable AEDAT4 recording: {dv_message(error)}"
-            ) from None
-        self._file_triggers = sorted(triggers)
-        self.fast = settings.pace == "fast"
-        self._timeline = _Timeline(clock, sleep)
-        self._offset_us: int | None = None
-        self._file_ended = False
-
-    def _read_file_batch(self) -> None:
-        """Queue the file's next event batch (host clock), or note the end of the file."""
-        assert self._offset_us is not None
-        try:
-            store = self._recording.getNextEventBatch()
-        except RuntimeError as error:
-            raise SourceError(f"{self.path}: reading failed: {dv_message(error)}") from None
-        if store is None:
-            self._file_ended = True
-            return
-        events = from_dv(store.numpy())
-        try:
-            validate_events(events, width_px=self.width_px, height_px=self.height_px)
-        except ValueError as error:
-            raise SourceError(f"{self.path} is corrupt: {error}") from None
-        events["t_us"] += self._offset_us
-        self._timeline.load(events, [])
-
-    def read(self, timeout_s: float) -> SourceBatch:
-        timeline = self._timeline
-        if self._offset_us is None:
-            self._offset_us = timeline.clock() - self.first_us
-            timeline.load(
-                empty_events(),
-                [ShotTrigger(t + self._offset_us) for t in self._file_triggers],
-            )
-        if self.fast:
-            if not self._file_ended:
-                self._read_file_batch()
-            if self._file_ended:
-                batch = timeline.release(END_OF_TIME_US)
-                return SourceBatch(batch.events, batch.until_us, batch.triggers, ended=True)
-            # Events at the newest time may continue in the next batch: not past it.
-            return timeline.release(int(timeline.events["t_us"][-1]))
-        timeline.wait(timeout_s)
-        now_us = timeline.clock()
-        while not self._file_ended and timeline.last_event_us < now_us:
-            self._read_file_batch()
-        batch = timeline.release(now_us)
-        ended = self._file_ended and timeline.released == timeline.events.shape[0]
-        return SourceBatch(batch.events, batch.until_us, batch.triggers, ended=ended)
-
-    def close(self) -> None:
-        self._recording = None
-
-
-def write_recording(
-    path: Path | str,
-    events: Events,
-    *,
-    triggers_us: list[int],
-    width_px: int,
-    height_px: int,
-    camera_name: str = "evcatcher",
-) -> None:
-    """Write events ((N,) EVENT_DTYPE, sorted) and trigger pulses (rising edges) as AEDAT4.
-
-    The trigger stream is what the aedat4 source replays as its own trigger. The file
-    appears under `path` only once complete.
-    """
-    import os
-
-    import dv_processing as dv
-
-    path = Path(path)
-    if path.suffix != AEDAT4_SUFFIX:
-        raise SourceError(f"{path}: an AEDAT4 recording must end in {AEDAT4_SUFFIX}")
-    try:
-        validate_events(events, width_px=width_px, height_px=height_px)
-    except ValueError as error:
-        raise SourceError(f"cannot write {path}: {error}") from None
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(path.stem + ".partial" + AEDAT4_SUFFIX)
-    store = event_store(events)
-    try:
-        config = dv.io.MonoCameraWriter.Config(camera_name)
-        config.addEventStream((width_px, height_px))
-        config.addTriggerStream()
-        writer = dv.io.MonoCameraWriter(str(partial), config)
-        if len(store) > 0:
-            writer.writeEvents(store)
-        for t_us in sorted(triggers_us):
-            writer.writeTrigger(dv.Trigger(int(t_us), dv.TriggerType.EXTERNAL_SIGNAL_RISING_EDGE))
-        del writer  # the file is finished when the writer is destroyed
-    except RuntimeError as error:
-        partial.unlink(missing_ok=True)
-        raise SourceError(f"cannot write {path}: {dv_message(error)}") from None
-    os.replace(partial, path)
-
-
 def open_source(config: RigConfig, *, play_us: int) -> EventSource:
     """The source `config.source.kind` names; a missing file or camera raises SourceError.
 
@@ -569,6 +430,8 @@ def open_source(config: RigConfig, *, play_us: int) -> EventSource:
     if settings.kind == "dataset":
         return DatasetSource(config)
     if settings.kind == "aedat4":
+        from services.sensor.aedat_source import AedatSource
+
         return AedatSource(config)
     from services.sensor.dvxplorer import DvxplorerSource
 

@@ -363,6 +363,12 @@ class EstimateSettings(Settings):
     margin_s: float = Field(0.020, ge=0, le=1.0)
     # False is the paper's ablation: every prediction weighs the same.
     weighted: bool = True
+    # "line": the paper's x = b0 + b1 t; "drag" (ours): the same line on the clock on which
+    # the flight is uniform under the ball's quadratic drag (services/estimate/wls.py
+    # DragWarp): the impact is read where the ball has flown to the rail plane. "drag" has
+    # the lower mean error and median, "line" the lighter tail and more catches with the
+    # shipped model (docs/results.md), so "line" stays the default.
+    motion_model: Literal["line", "drag"] = "line"
     # A shot with no commit this long after it opened is given up: a safe command
     # (actuate.safe_action) with the reason, and a warning in the log.
     timeout_s: float = Field(1.0, gt=0, le=60.0)

@@ -69,6 +69,7 @@ def test_eval_command_writes_the_report(
     for section in (
         "## Perception",
         "## Uncertainty ablation",
+        "## Motion model",
         "## Trigger modes",
         "19.000 +- 14.878",
         "confidence",

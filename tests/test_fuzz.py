@@ -468,9 +468,10 @@ def test_error_messages_stay_short_on_hostile_names() -> None:
         decode(_envelope("heartbeat", True, _body(EXAMPLES["heartbeat"])), Heartbeat)
 
 
-def test_the_policy_refuses_an_impact_beyond_the_nets_reach_and_clips_to_the_span() -> None:
-    reach = RailReach.of(RailSettings())  # half span 0.30 m, net 0.24 m: catchable to 0.42 m
-    for x_m, expected in ((5.0, None), (-0.5, None), (0.35, 0.30), (-0.41, -0.30), (0.2, 0.2)):
+def test_the_policy_refuses_an_impact_a_net_beyond_the_span_and_clips_to_the_span() -> None:
+    reach = RailReach.of(RailSettings())  # half span 0.30 m, net 0.24 m: refused past 0.54 m
+    cases = ((5.0, None), (-0.6, None), (0.35, 0.30), (-0.41, -0.30), (0.5, 0.30), (0.2, 0.2))
+    for x_m, expected in cases:
         policy = HardwarePolicy(EstimateSettings(), behi_count=12, reach=reach)
         policy.on_trigger(0.0)
         decision = None
@@ -483,7 +484,8 @@ def test_the_policy_refuses_an_impact_beyond_the_nets_reach_and_clips_to_the_spa
             assert policy.state == "idle"
         else:
             assert decision is not None
-            assert decision.x_impact_m == pytest.approx(expected, abs=1e-9)
+            assert decision.target_x_m == pytest.approx(expected, abs=1e-9)
+            assert decision.x_impact_m == pytest.approx(x_m, abs=1e-9)  # the estimate itself
 
 
 def test_fuzzing_every_key_leaves_the_stack_up_counting_and_still(
@@ -580,6 +582,8 @@ def test_well_formed_but_absurd_predictions_never_command_outside_the_span(
         f'hosts.local.network.listen=["tcp/127.0.0.1:{port}"]',
         'hosts.local.services=["estimate", "actuate"]',
         f'estimate.mode="{mode}"',
+        # The real shots below are exact lines in time: the paper's model reads them exactly.
+        'estimate.motion_model="line"',
     ]
     n_per_shot = 12 if mode == "hardware" else 30  # network_ttc commits at ttc <= 0.21 s
     config = load_config(overrides=overrides)

@@ -215,3 +215,64 @@ def test_online_rejects_bad_predictions_and_resets() -> None:
     assert np.isfinite(online.estimate().x_std_m)
     online.reset()
     assert (online.n, online.n_rejected, online.ready) == (0, 0, False)
+
+
+def _drag_flight(
+    warp: Any, *, impact_s: float, x_impact_m: float, n: int = 12
+) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]:
+    """Times and x of a ball flying straight (top view) from the launcher under quadratic
+    drag: x is proportional to the distance flown, which reaches the rail at impact_s."""
+    from services.estimate.wls import DragWarp
+
+    assert isinstance(warp, DragWarp)
+    k, y = warp.drag_per_m, warp.distance_m
+    v0 = math.expm1(k * y) / (k * impact_s)
+    t = 0.01 * np.arange(1, n + 1)
+    distance = np.log1p(k * v0 * t) / k
+    return t, x_impact_m * distance / y
+
+
+def test_drag_warp_is_the_uniform_clock_of_the_flight() -> None:
+    from services.estimate.wls import DragWarp
+    from shared.config import BallSettings, LauncherSettings
+
+    warp = DragWarp.of(BallSettings(), LauncherSettings())
+    assert warp.drag_per_m == pytest.approx(0.1117, abs=1e-4)  # rho C_D pi r^2 / (2 m)
+    assert warp.distance_m == 3.4
+    tau = np.linspace(0.0, 0.5, 51)
+    warped = warp.warp(tau, 0.35)
+    assert warped[0] == 0.0
+    assert warp.warp(np.array([0.35]), 0.35)[0] == pytest.approx(0.35, abs=1e-12)
+    assert np.all(np.diff(warped) > 0)  # keeps the order of the times
+    before = (tau > 0) & (tau < 0.35)
+    assert np.all(warped[before] > tau[before])  # early on the ball is faster than its mean
+    no_drag = DragWarp(drag_per_m=0.0, distance_m=3.4)
+    np.testing.assert_array_equal(no_drag.warp(tau, 0.35), tau)
+    np.testing.assert_array_equal(warp.warp(tau, float("nan")), tau)
+
+
+def test_drag_estimator_recovers_a_drag_flight_the_line_misses() -> None:
+    from services.estimate.wls import DragImpactEstimator, DragWarp
+    from shared.config import BallSettings, LauncherSettings
+
+    warp = DragWarp.of(BallSettings(), LauncherSettings())
+    impact_s, x_impact_m = 0.33, 0.25
+    t, x = _drag_flight(warp, impact_s=impact_s, x_impact_m=x_impact_m)
+    ttc = impact_s - t
+    drag = DragImpactEstimator(warp)
+    line = OnlineImpactEstimator()
+    for row in zip(t, x, np.full_like(t, 0.01), ttc, strict=True):
+        assert drag.add(*row)
+        line.add(*row)
+    assert drag.n == line.n == 12
+    estimate = drag.estimate()
+    assert estimate.x_impact_m == pytest.approx(x_impact_m, abs=1e-9)
+    assert estimate.t_impact_s == pytest.approx(impact_s, abs=1e-12)
+    # The paper's line reads a decelerating ball too far out at the impact time.
+    assert line.estimate().x_impact_m - x_impact_m > 0.02
+    assert not drag.add(0.13, math.nan, 0.01, 0.2)
+    assert drag.n_rejected == 1
+    assert drag.n == 12
+    drag.reset()
+    assert drag.n == 0
+    assert not drag.ready

@@ -119,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
     ]
     main_rows = [HEADER, "|---|---|---|---|---|"]
     ablation: list[str] = []
+    motion_rows: list[str] = []
     trigger_rows: list[str] = []
     images: list[str] = []
     for model_path, samples_path in zip(args.model, args.samples, strict=True):
@@ -141,6 +142,16 @@ def run(args: argparse.Namespace) -> int:
                 per_mode[(mode, weighted)] = evaluate(
                     config, samples, predictions, rail_move_s=move_s
                 )
+        by_model = {}
+        for mode in ("hardware", "network_ttc", "confidence"):
+            for model in ("line", "drag"):
+                settings = base.estimate.model_copy(update={"mode": mode, "motion_model": model})
+                by_model[(mode, model)] = evaluate(
+                    base.model_copy(update={"estimate": settings}),
+                    samples,
+                    predictions,
+                    rail_move_s=move_s,
+                )
         hw = per_mode[("hardware", True)]
         main_rows.append(f"| {name}, ours | " + " | ".join(hw.row()) + " |")
         key = "behi" if samples.representation.startswith("behi") else samples.representation
@@ -161,6 +172,17 @@ def run(args: argparse.Namespace) -> int:
             )
         )
         for mode in ("hardware", "network_ttc", "confidence"):
+            cells = []
+            for model in ("line", "drag"):
+                errors = by_model[(mode, model)].impact_mm
+                cells.append(
+                    "-"
+                    if errors.size == 0
+                    else f"{errors.mean():.1f} +- {errors.std():.1f} (median {np.median(errors):.0f}, "
+                    f"<= 100 mm {np.mean(errors <= 100):.0%}, {errors.size} shots)"
+                )
+            motion_rows.append(f"| {name} | {mode} | {cells[0]} | {cells[1]} |")
+        for mode in ("hardware", "network_ttc", "confidence"):
             metrics = per_mode[(mode, True)]
             commit = f"{np.median(metrics.commit_ms):.0f}" if metrics.commit_ms.size else "-"
             committed = f"{metrics.impact_mm.size}/{samples.impact_x_m.shape[0]}"
@@ -180,6 +202,14 @@ def run(args: argparse.Namespace) -> int:
         "| model | weighted | equal weights | paper weighted | paper equal weights |",
         "|---|---|---|---|---|",
         *ablation,
+        "",
+    ]
+    lines += [
+        "## Motion model (impact location, mm): the paper's line in time, or on the drag clock",
+        "",
+        "| model | mode | line (`estimate.motion_model = \"line\"`) | drag (ours) |",
+        "|---|---|---|---|",
+        *motion_rows,
         "",
     ]
     lines += [

@@ -24,9 +24,10 @@ which keeps its sums well conditioned. In `on_prediction` the prediction's own t
 for "now": `margin_s` covers the inference latency between the two.
 
 With the rail's reach given (`RailReach`, from `rail` in the configuration), a decision
-whose impact estimate lies beyond what the net can cover at the end of the rail is refused
+whose impact estimate lies more than a net's width beyond the end of the rail is refused
 (the shot is abandoned, counted in `n_out_of_reach`: no command comes from an estimate that
-absurd), and a catchable one beyond the rail's span is clipped to the span.
+absurd), and one beyond the rail's span is sent to the span's end (the decision's
+`target_x_m`; its `x_impact_m` stays the estimate). The refusal is actuate's own bound.
 
 A shot commits at most once. After the commit, predictions are ignored until `reset()` or
 a new trigger (a trigger always opens a new shot). A shot that is still open `timeout_s`
@@ -45,7 +46,13 @@ from typing import ClassVar, Literal, Protocol
 
 import numpy as np
 
-from services.estimate.wls import EstimateError, ImpactEstimate, OnlineImpactEstimator
+from services.estimate.wls import (
+    DragImpactEstimator,
+    DragWarp,
+    EstimateError,
+    ImpactEstimate,
+    OnlineImpactEstimator,
+)
 from shared.config import ConfigError, EstimateSettings, RailSettings, RigConfig
 from shared.messages import RailTable
 
@@ -87,7 +94,9 @@ class Decision:
     """The committed rail command: where and when the ball arrives, and how sure we are.
 
     `t_impact_s` and `commit_time_s` are on the rig clock; `n_predictions` counts the
-    accepted predictions the estimate rests on.
+    accepted predictions the estimate rests on. `x_impact_m` is the estimate itself (what the
+    evaluation scores), `target_x_m` where the rail is sent: the estimate clipped to the
+    rail's span.
     """
 
     x_impact_m: float
@@ -97,6 +106,7 @@ class Decision:
     n_predictions: int
     x_std_m: float
     t_std_s: float
+    target_x_m: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -111,9 +121,15 @@ class RailReach:
         return cls(half_span_m=rail.half_span_m, net_width_m=rail.net_width_m)
 
     @property
-    def catchable_m(self) -> float:
-        """The farthest |x| the net covers with the carriage at the end of the rail."""
-        return self.half_span_m + self.net_width_m / 2
+    def refused_beyond_m(self) -> float:
+        """Estimates beyond this |x| are bad data, not a ball: the span plus a net's width.
+
+        Not the span plus half a net (0.42 m), where the net stops covering the ball: the
+        estimate of a ball that lands at 0.38 m can read 0.45-0.48 m, and the end record
+        still catches it (demo, 60 shots: two such catches were lost at 0.42 m). Actuate
+        refuses at the same bound (docs/safety.md).
+        """
+        return self.half_span_m + self.net_width_m
 
 
 class TriggerPolicy(Protocol):
@@ -136,10 +152,20 @@ class _ShotPolicy(ABC):
     # Whether a prediction with no trigger before it opens a shot.
     _opens_on_prediction: ClassVar[bool] = True
 
-    def __init__(self, settings: EstimateSettings, *, reach: RailReach | None = None) -> None:
+    def __init__(
+        self,
+        settings: EstimateSettings,
+        *,
+        reach: RailReach | None = None,
+        warp: DragWarp | None = None,
+    ) -> None:
         self._settings = settings
         self._reach = reach
-        self._estimator = OnlineImpactEstimator(weighted=settings.weighted)
+        self._estimator: OnlineImpactEstimator | DragImpactEstimator = (
+            OnlineImpactEstimator(weighted=settings.weighted)
+            if warp is None
+            else DragImpactEstimator(warp, weighted=settings.weighted)
+        )
         self._n_ignored = 0
         self._n_abandoned = 0
         self._n_out_of_reach = 0
@@ -247,18 +273,19 @@ class _ShotPolicy(ABC):
             return None
 
     def _commit(self, estimate: ImpactEstimate, now_s: float, reason: Reason) -> Decision | None:
-        x_m = estimate.x_impact_m
+        x_m = target_m = estimate.x_impact_m
         if self._reach is not None:
             # `not <=` also refuses NaN. Beyond the net's reach the ball cannot be caught and
             # the predictions are suspect: moving would only leave the centre for nothing.
-            if not abs(x_m) <= self._reach.catchable_m:
+            if not abs(x_m) <= self._reach.refused_beyond_m:
                 self._n_out_of_reach += 1
                 self._abandon()
                 return None
-            x_m = min(max(x_m, -self._reach.half_span_m), self._reach.half_span_m)
+            target_m = min(max(x_m, -self._reach.half_span_m), self._reach.half_span_m)
         self._state = "committed"
         return Decision(
             x_impact_m=x_m,
+            target_x_m=target_m,
             t_impact_s=self._origin_s + estimate.t_impact_s,
             commit_time_s=now_s,
             reason=reason,
@@ -278,7 +305,12 @@ class HardwarePolicy(_ShotPolicy):
     _opens_on_prediction: ClassVar[bool] = False
 
     def __init__(
-        self, settings: EstimateSettings, *, behi_count: int, reach: RailReach | None = None
+        self,
+        settings: EstimateSettings,
+        *,
+        behi_count: int,
+        reach: RailReach | None = None,
+        warp: DragWarp | None = None,
     ) -> None:
         if behi_count < 2:
             raise ConfigError(
@@ -286,7 +318,7 @@ class HardwarePolicy(_ShotPolicy):
                 "BEHIs per shot to fit the ball's line"
             )
         self._behi_count = behi_count
-        super().__init__(settings, reach=reach)
+        super().__init__(settings, reach=reach, warp=warp)
 
     def _after_prediction(self, pred: PredictionLike, *, accepted: bool) -> Decision | None:
         # The batch is complete with its last BEHI, even if infer dropped one before it
@@ -328,9 +360,10 @@ class ConfidencePolicy(_ShotPolicy):
         *,
         rail_move_s: Callable[[float], float],
         reach: RailReach | None = None,
+        warp: DragWarp | None = None,
     ) -> None:
         self._rail_move_s = rail_move_s
-        super().__init__(settings, reach=reach)
+        super().__init__(settings, reach=reach, warp=warp)
 
     def reset(self) -> None:
         super().reset()
@@ -393,10 +426,11 @@ def make_policy(
     the confidence mode needs rail_move_s."""
     settings = config.estimate
     reach = RailReach.of(config.rail)
+    warp = DragWarp.of(config.ball, config.launcher) if settings.motion_model == "drag" else None
     if settings.mode == "hardware":
-        return HardwarePolicy(settings, behi_count=config.behi.count, reach=reach)
+        return HardwarePolicy(settings, behi_count=config.behi.count, reach=reach, warp=warp)
     if settings.mode == "network_ttc":
-        return NetworkTtcPolicy(settings, reach=reach)
+        return NetworkTtcPolicy(settings, reach=reach, warp=warp)
     if rail_move_s is None:
         raise TypeError("estimate.mode 'confidence' needs the rail's move time (rail_move_s)")
-    return ConfidencePolicy(settings, rail_move_s=rail_move_s, reach=reach)
+    return ConfidencePolicy(settings, rail_move_s=rail_move_s, reach=reach, warp=warp)

@@ -174,7 +174,7 @@ class EstimateService:
             return
         estimate_ns = now_ns()
         stamps = self._last_stamps.model_copy(update={"estimate_ns": estimate_ns})
-        x_m = float(np.clip(decision.x_impact_m, -10, 10))
+        x_m = float(np.clip(decision.target_x_m, -10, 10))
         reason = f"{decision.reason}: {decision.n_predictions} predictions, std {decision.x_std_m * 1e3:.1f} mm"
         self._publish_estimate(committed=True, reason=reason, stamps=stamps)
         command_ns = now_ns()

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -128,6 +129,38 @@ def _check_finite(**values: float) -> None:
             raise PlanError(f"{name} must be finite, got {value}")
 
 
+def _ruckig_input(limits: RailLimits, x_m: float, v_mps: float, a_mps2: float) -> Any:
+    """A one-DoF ruckig input from (x, v, a) to rest, under the rail's limits."""
+    from ruckig import InputParameter
+
+    inp = InputParameter(1)
+    inp.current_position = [x_m]
+    inp.current_velocity = [v_mps]
+    inp.current_acceleration = [a_mps2]
+    inp.target_velocity = [0.0]
+    inp.target_acceleration = [0.0]
+    inp.max_velocity = [limits.max_velocity_mps]
+    inp.max_acceleration = [limits.max_acceleration_mps2]
+    inp.max_jerk = [limits.max_jerk_mps3]
+    return inp
+
+
+def stopping_point(x_m: float, v_mps: float, a_mps2: float, *, limits: RailLimits) -> float:
+    """Where the time-optimal jerk-limited stop from (x, v, a) comes to rest (ruckig's
+    velocity interface: the e-stop's brake), clipped to the soft limits."""
+    if abs(v_mps) < 1e-12 and abs(a_mps2) < 1e-12:
+        return x_m
+    from ruckig import ControlInterface, Result, Ruckig, Trajectory
+
+    inp = _ruckig_input(limits, x_m, v_mps, a_mps2)
+    inp.control_interface = ControlInterface.Velocity
+    trajectory = Trajectory(1)
+    if Ruckig(1).calculate(inp, trajectory) not in (Result.Working, Result.Finished):
+        raise PlanError(f"ruckig found no stop from {x_m:.4f} m at {v_mps:.3f} m/s")
+    stop_x_m = float(trajectory.at_time(trajectory.duration)[0][0])
+    return float(np.clip(stop_x_m, -limits.half_span_m, limits.half_span_m))
+
+
 def plan_move(
     start_x_m: float,
     target_x_m: float,
@@ -143,7 +176,7 @@ def plan_move(
     the soft limits.
     """
     # ruckig ships with the actuate extra only; the closed forms below work without it.
-    from ruckig import InputParameter, Result, Ruckig, Trajectory
+    from ruckig import Result, Ruckig, Trajectory
 
     _check_finite(
         start_x_m=start_x_m,
@@ -165,16 +198,8 @@ def plan_move(
             f"max_acceleration_mps2={limits.max_acceleration_mps2}"
         )
 
-    inp = InputParameter(1)
-    inp.current_position = [start_x_m]
-    inp.current_velocity = [start_v_mps]
-    inp.current_acceleration = [start_a_mps2]
+    inp = _ruckig_input(limits, start_x_m, start_v_mps, start_a_mps2)
     inp.target_position = [target_x_m]
-    inp.target_velocity = [0.0]
-    inp.target_acceleration = [0.0]
-    inp.max_velocity = [limits.max_velocity_mps]
-    inp.max_acceleration = [limits.max_acceleration_mps2]
-    inp.max_jerk = [limits.max_jerk_mps3]
     trajectory = Trajectory(1)
     result = Ruckig(1).calculate(inp, trajectory)
     if result not in (Result.Working, Result.Finished):

@@ -20,7 +20,13 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from services.actuate.planner import FloatArray, PlanError, RailLimits, RailMove, plan_move
+from services.actuate.planner import (
+    FloatArray,
+    PlanError,
+    RailMove,
+    plan_move,
+    stopping_point,
+)
 from services.actuate.records import PositionRecords
 from shared.config import RailSettings
 from shared.errors import EvcatcherError
@@ -95,30 +101,6 @@ def _check_time(t_s: float) -> float:
     return float(t_s)
 
 
-def _stopping_point(x_m: float, v_mps: float, a_mps2: float, *, limits: RailLimits) -> float:
-    """Where the time-optimal jerk-limited stop from (x, v, a) comes to rest (ruckig's
-    velocity interface), clipped to the soft limits (plan_move then checks the plan)."""
-    if abs(v_mps) < 1e-12 and abs(a_mps2) < 1e-12:
-        return x_m
-    from ruckig import ControlInterface, InputParameter, Result, Ruckig, Trajectory
-
-    inp = InputParameter(1)
-    inp.control_interface = ControlInterface.Velocity
-    inp.current_position = [x_m]
-    inp.current_velocity = [v_mps]
-    inp.current_acceleration = [a_mps2]
-    inp.target_velocity = [0.0]
-    inp.target_acceleration = [0.0]
-    inp.max_velocity = [limits.max_velocity_mps]
-    inp.max_acceleration = [limits.max_acceleration_mps2]
-    inp.max_jerk = [limits.max_jerk_mps3]
-    trajectory = Trajectory(1)
-    if Ruckig(1).calculate(inp, trajectory) not in (Result.Working, Result.Finished):
-        raise PlanError(f"ruckig found no stop from {x_m:.4f} m at {v_mps:.3f} m/s")
-    stop_x_m = float(trajectory.at_time(trajectory.duration)[0][0])
-    return float(np.clip(stop_x_m, -limits.half_span_m, limits.half_span_m))
-
-
 class SimRail:
     """The simulated carriage: at rest at the centre until commanded."""
 
@@ -180,7 +162,7 @@ class SimRail:
         x_m, v_mps, a_mps2 = float(pos[0]), float(vel[0]), float(acc[0])
         halt_t_s = t_s
         try:
-            stop_x_m = _stopping_point(x_m, v_mps, a_mps2, limits=self._records.limits)
+            stop_x_m = stopping_point(x_m, v_mps, a_mps2, limits=self._records.limits)
             brake = plan_move(
                 x_m, stop_x_m, limits=self._records.limits, start_v_mps=v_mps, start_a_mps2=a_mps2
             )

@@ -37,6 +37,8 @@ SHOTS = 200
 # Per-stage latencies of every command (ms), from its stamps.
 stages: dict[str, list[float]] = {}
 SIZE_PX = 16
+# Reasons of the hold / centre commands the estimate sent instead of a catch.
+safe_commands: list[str] = []
 
 
 def _free_port() -> int:
@@ -59,6 +61,7 @@ def measure(model: Path) -> tuple[np.ndarray, dict[str, float]]:
     config = load_config(overrides=overrides)
     keys = Keys(config.name)
     latencies: list[float] = []
+    safe_commands.clear()
     infer_ms: dict[str, float] = {}
     got = threading.Event()
     stages.clear()
@@ -66,6 +69,11 @@ def measure(model: Path) -> tuple[np.ndarray, dict[str, float]]:
     def on_command(sample: Any) -> None:
         received = now_ns()
         command = decode(sample.payload.to_bytes(), RailCommand)
+        if command.kind != "catch":
+            # A shot the estimate gave up (a hold or centre command) carries no event stamp.
+            safe_commands.append(command.reason)
+            got.set()
+            return
         latencies.append((received - command.stamps.event_ns) / 1e6)
         for stage, ms in {
             **command.stamps.latencies_ms(),
@@ -104,6 +112,8 @@ def main() -> int:
         f"p50 {np.percentile(latency, 50):.2f} ms, p99 {np.percentile(latency, 99):.2f} ms, "
         f"max {latency.max():.2f} ms (target <= 2 ms p50, <= 5 ms p99)"
     )
+    if safe_commands:
+        print(f"  ({len(safe_commands)} shots given up instead, not timed: {safe_commands[:3]})")
     for stage, values in stages.items():
         print(
             f"  {stage:>20}: p50 {np.percentile(values, 50):.2f} ms, p99 {np.percentile(values, 99):.2f} ms"

@@ -12,13 +12,19 @@ circles over time for a few shots, and error histograms.
 from __future__ import annotations
 
 import argparse
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from shared.cli import add_config_options, config_from_args
+from shared.config import RigConfig
 from shared.errors import EvcatcherError
+
+if TYPE_CHECKING:
+    from evcatcher.evaluate import Predictions
+    from shared.sampleset import SampleSet
 
 PAPER = {
     "behi": ("7.809 +- 4.208", "8.990 +- 7.310", "19.000 +- 14.878", "7.950 +- 6.920"),
@@ -98,6 +104,34 @@ def _plots(out: Path, name: str, samples: Any, predictions: Any, metrics: Any) -
     return written
 
 
+def _motion_rows(
+    base: RigConfig,
+    samples: SampleSet,
+    predictions: Predictions,
+    *,
+    name: str,
+    move_s: Callable[[float], float],
+) -> list[str]:
+    """One row per trigger mode: the impact error with the paper's line and the drag clock."""
+    from evcatcher.evaluate import evaluate
+
+    rows = []
+    for mode in ("hardware", "network_ttc", "confidence"):
+        cells = []
+        for model in ("line", "drag"):
+            settings = base.estimate.model_copy(update={"mode": mode, "motion_model": model})
+            config = base.model_copy(update={"estimate": settings})
+            errors = evaluate(config, samples, predictions, rail_move_s=move_s).impact_mm
+            cells.append(
+                "-"
+                if errors.size == 0
+                else f"{errors.mean():.1f} +- {errors.std():.1f} (median {np.median(errors):.0f}, "
+                f"<= 100 mm {np.mean(errors <= 100):.0%}, {errors.size} shots)"
+            )
+        rows.append(f"| {name} | {mode} | {cells[0]} | {cells[1]} |")
+    return rows
+
+
 def run(args: argparse.Namespace) -> int:
     from evcatcher.evaluate import evaluate, predict_all
     from services.infer.runtime import load_predictor
@@ -142,16 +176,6 @@ def run(args: argparse.Namespace) -> int:
                 per_mode[(mode, weighted)] = evaluate(
                     config, samples, predictions, rail_move_s=move_s
                 )
-        by_model = {}
-        for mode in ("hardware", "network_ttc", "confidence"):
-            for model in ("line", "drag"):
-                settings = base.estimate.model_copy(update={"mode": mode, "motion_model": model})
-                by_model[(mode, model)] = evaluate(
-                    base.model_copy(update={"estimate": settings}),
-                    samples,
-                    predictions,
-                    rail_move_s=move_s,
-                )
         hw = per_mode[("hardware", True)]
         main_rows.append(f"| {name}, ours | " + " | ".join(hw.row()) + " |")
         key = "behi" if samples.representation.startswith("behi") else samples.representation
@@ -171,17 +195,7 @@ def run(args: argparse.Namespace) -> int:
                 else "- | - |"
             )
         )
-        for mode in ("hardware", "network_ttc", "confidence"):
-            cells = []
-            for model in ("line", "drag"):
-                errors = by_model[(mode, model)].impact_mm
-                cells.append(
-                    "-"
-                    if errors.size == 0
-                    else f"{errors.mean():.1f} +- {errors.std():.1f} (median {np.median(errors):.0f}, "
-                    f"<= 100 mm {np.mean(errors <= 100):.0%}, {errors.size} shots)"
-                )
-            motion_rows.append(f"| {name} | {mode} | {cells[0]} | {cells[1]} |")
+        motion_rows += _motion_rows(base, samples, predictions, name=name, move_s=move_s)
         for mode in ("hardware", "network_ttc", "confidence"):
             metrics = per_mode[(mode, True)]
             commit = f"{np.median(metrics.commit_ms):.0f}" if metrics.commit_ms.size else "-"
@@ -207,7 +221,7 @@ def run(args: argparse.Namespace) -> int:
     lines += [
         "## Motion model (impact location, mm): the paper's line in time, or on the drag clock",
         "",
-        "| model | mode | line (`estimate.motion_model = \"line\"`) | drag (ours) |",
+        '| model | mode | line (`estimate.motion_model = "line"`) | drag (ours) |',
         "|---|---|---|---|",
         *motion_rows,
         "",

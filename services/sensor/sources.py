@@ -165,7 +165,7 @@ class _Timeline:
             time.sleep(coarse_us / 1e6)
         spin_until = time.perf_counter() + _SPIN_US / 1e6
         while self.clock() < wake and time.perf_counter() < spin_until:
-            pass
+            pass  # the busy wait itself: sleeping here would wake late again
 
     def release(self, upto_us: int) -> SourceBatch:
         """Every queued event and trigger before upto_us; the watermark moves to upto_us."""

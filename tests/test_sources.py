@@ -11,7 +11,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from services.sensor.aedat_source import AedatSource, write_recording
+from services.sensor.aedat_source import AedatSource
+from services.sensor.dataset.aedat import write_aedat4
 from services.sensor.dataset.format import ShotRecord, open_dataset
 from services.sensor.dataset.generate import generate_dataset, simulate_shot
 from services.sensor.dvxplorer import ClockMapper, DvxplorerSource
@@ -183,7 +184,7 @@ def test_aedat4_recording_replays_events_and_triggers(
 ) -> None:
     events, triggers = shots_timeline(shots[:2], gap_us=300_000)
     path = tmp_path / "two.aedat4"
-    write_recording(path, events, triggers_us=triggers, width_px=W, height_px=H)
+    write_aedat4(path, events, triggers_us=triggers, width_px=W, height_px=H)
     first_us = int(events["t_us"][0])
     for pace in ("fast", "recorded"):
         clock = FakeClock()
@@ -251,7 +252,7 @@ def test_replay_inputs_are_refused_with_the_file_named(
         )
     path = tmp_path / "shot.aedat4"
     events, triggers = shots_timeline(shots[:1], gap_us=0)
-    write_recording(path, events, triggers_us=triggers, width_px=W, height_px=H)
+    write_aedat4(path, events, triggers_us=triggers, width_px=W, height_px=H)
     data = path.read_bytes()
     truncated = tmp_path / "truncated.aedat4"
     truncated.write_bytes(data[: len(data) // 2])
@@ -479,7 +480,7 @@ def test_aedat4_replay_gives_the_commands_of_the_same_shots_from_memory(
     gap_s = 0.3
     events, triggers = shots_timeline(records, gap_us=round(gap_s * 1e6))
     recording = tmp_path / "three.aedat4"
-    write_recording(recording, events, triggers_us=triggers, width_px=W, height_px=H)
+    write_aedat4(recording, events, triggers_us=triggers, width_px=W, height_px=H)
 
     def commands_of(source: dict[str, str]) -> list[RailCommand]:
         settings = {

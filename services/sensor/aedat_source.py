@@ -1,6 +1,7 @@
-"""The AEDAT4 replay source and `write_recording`, which writes the recordings it replays.
+"""The AEDAT4 replay source (recordings with a trigger stream are written by
+`services.sensor.dataset.aedat.write_aedat4(..., triggers_us=...)`).
 
-Both need dv-processing (imported where used). The interface, the pacing (`_Timeline`) and
+It needs dv-processing (imported where used). The interface, the pacing (`_Timeline`) and
 the helpers shared with the live camera are in sources.py.
 """
 
@@ -10,8 +11,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from services.sensor.dataset.aedat import AEDAT4_SUFFIX, event_store
-from services.sensor.events import Events, empty_events, validate_events
+from services.sensor.events import empty_events, validate_events
 from services.sensor.sources import (
     END_OF_TIME_US,
     PULSE_TYPES,
@@ -32,7 +32,7 @@ class AedatSource(EventSource):
     """An AEDAT4 recording (dv-processing's MonoCameraRecording), replayed on the host clock.
 
     The recording is shifted by (wall time at the first read - its first timestamp). Its
-    trigger stream, when it has one (`write_recording` writes one), is the source trigger.
+    trigger stream, when it has one (`write_aedat4` writes one), is the source trigger.
     """
 
     name = "aedat4"
@@ -121,47 +121,3 @@ class AedatSource(EventSource):
 
     def close(self) -> None:
         self._recording = None
-
-
-def write_recording(
-    path: Path | str,
-    events: Events,
-    *,
-    triggers_us: list[int],
-    width_px: int,
-    height_px: int,
-    camera_name: str = "evcatcher",
-) -> None:
-    """Write events ((N,) EVENT_DTYPE, sorted) and trigger pulses (rising edges) as AEDAT4.
-
-    The trigger stream is what the aedat4 source replays as its own trigger. The file
-    appears under `path` only once complete.
-    """
-    import os
-
-    import dv_processing as dv
-
-    path = Path(path)
-    if path.suffix != AEDAT4_SUFFIX:
-        raise SourceError(f"{path}: an AEDAT4 recording must end in {AEDAT4_SUFFIX}")
-    try:
-        validate_events(events, width_px=width_px, height_px=height_px)
-    except ValueError as error:
-        raise SourceError(f"cannot write {path}: {error}") from None
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_name(path.stem + ".partial" + AEDAT4_SUFFIX)
-    store = event_store(events)
-    try:
-        config = dv.io.MonoCameraWriter.Config(camera_name)
-        config.addEventStream((width_px, height_px))
-        config.addTriggerStream()
-        writer = dv.io.MonoCameraWriter(str(partial), config)
-        if len(store) > 0:
-            writer.writeEvents(store)
-        for t_us in sorted(triggers_us):
-            writer.writeTrigger(dv.Trigger(int(t_us), dv.TriggerType.EXTERNAL_SIGNAL_RISING_EDGE))
-        del writer  # the file is finished when the writer is destroyed
-    except RuntimeError as error:
-        partial.unlink(missing_ok=True)
-        raise SourceError(f"cannot write {path}: {dv_message(error)}") from None
-    os.replace(partial, path)

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import collections
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -69,8 +70,11 @@ def write_aedat4(
     width_px: int,
     height_px: int,
     camera_name: str = "evcatcher",
+    triggers_us: Sequence[int] = (),
 ) -> None:
-    """Write events ((N,) EVENT_DTYPE, sorted, inside the sensor) as an AEDAT4 recording.
+    """Write events ((N,) EVENT_DTYPE, sorted, inside the sensor) as an AEDAT4 recording, with
+    a trigger stream of rising edges at `triggers_us` when given (what the aedat4 source
+    replays as its own trigger).
 
     The file appears under `path` only once it is complete.
     """
@@ -87,10 +91,17 @@ def write_aedat4(
     partial = path.with_name(path.stem + ".partial" + AEDAT4_SUFFIX)
     store = event_store(events)
     try:
-        config = dv.io.MonoCameraWriter.EventOnlyConfig(camera_name, (width_px, height_px))
+        if triggers_us:
+            config = dv.io.MonoCameraWriter.Config(camera_name)
+            config.addEventStream((width_px, height_px))
+            config.addTriggerStream()
+        else:
+            config = dv.io.MonoCameraWriter.EventOnlyConfig(camera_name, (width_px, height_px))
         writer = dv.io.MonoCameraWriter(str(partial), config)
         if len(store) > 0:
             writer.writeEvents(store)
+        for t_us in sorted(triggers_us):
+            writer.writeTrigger(dv.Trigger(int(t_us), dv.TriggerType.EXTERNAL_SIGNAL_RISING_EDGE))
         # The writer finishes the file (its data table) only when it is destroyed.
         del writer
     except RuntimeError as error:

@@ -27,6 +27,15 @@ def add_config_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_peer_options(parser: argparse.ArgumentParser) -> None:
+    """The options of a tool that joins a running rig (status, record, replay, estop):
+    configuration, and the host whose router it joins."""
+    add_config_options(parser)
+    parser.add_argument(
+        "--host", default="local", help="the host whose router to join (default: local)"
+    )
+
+
 def config_from_args(args: argparse.Namespace) -> RigConfig:
     """The rig configuration named by --config and --set."""
     config: RigConfig = load_config(args.config, list(args.overrides))

@@ -17,7 +17,7 @@ import threading
 import time
 from typing import Any
 
-from shared.cli import add_config_options, config_from_args
+from shared.cli import add_peer_options, config_from_args
 from shared.errors import EvcatcherError
 from shared.keys import Keys
 from shared.messages import EStop, RailState
@@ -94,10 +94,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def register(parser: argparse.ArgumentParser) -> None:
-    add_config_options(parser)
-    parser.add_argument(
-        "--host", default="local", help="whose router to connect to (default local)"
-    )
+    add_peer_options(parser)
     parser.add_argument("--reason", default="operator e-stop", help="logged by actuate")
     parser.add_argument(
         "--release", action="store_true", help="lift the halt (the carriage returns home)"

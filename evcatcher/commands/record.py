@@ -17,7 +17,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from shared.cli import add_config_options, config_from_args
+from shared.cli import add_peer_options, config_from_args
 from shared.config import NetworkSettings, RigConfig
 from shared.errors import EvcatcherError
 from shared.keys import Keys
@@ -139,10 +139,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def register(parser: argparse.ArgumentParser) -> None:
-    add_config_options(parser)
-    parser.add_argument(
-        "--host", default="local", help="the host whose router to join (default: local)"
-    )
+    add_peer_options(parser)
     parser.add_argument(
         "--keys",
         nargs="+",

@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from evcatcher.commands.record import network_of, stop_on_signals
-from shared.cli import add_config_options, config_from_args
+from shared.cli import add_peer_options, config_from_args
 from shared.errors import EvcatcherError
 from shared.keys import Keys
 
@@ -199,11 +199,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def register(parser: argparse.ArgumentParser) -> None:
-    add_config_options(parser)
+    add_peer_options(parser)
     parser.add_argument("recording", type=Path, help="an MCAP file written by `evcatcher record`")
-    parser.add_argument(
-        "--host", default="local", help="the host whose router to join (default: local)"
-    )
     parser.add_argument(
         "--keys",
         nargs="+",

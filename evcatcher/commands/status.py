@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from evcatcher.commands.record import network_of, stop_on_signals
-from shared.cli import add_config_options, config_from_args
+from shared.cli import add_peer_options, config_from_args
 from shared.keys import Keys
 from shared.messages import ServiceStats
 
@@ -171,10 +171,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def register(parser: argparse.ArgumentParser) -> None:
-    add_config_options(parser)
-    parser.add_argument(
-        "--host", default="local", help="the host whose router to join (default: local)"
-    )
+    add_peer_options(parser)
     parser.add_argument(
         "--timeout",
         dest="timeout_s",

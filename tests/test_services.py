@@ -319,3 +319,27 @@ def test_a_service_that_dies_at_start_up_is_named(
         "not found" in (tmp_path / "logs" / "infer.log").read_text()
         or (tmp_path / "logs" / "infer.log").stat().st_size > 0
     )
+
+
+def _listening_ports() -> set[str]:
+    """The TCP ports (hex) something on this machine listens on (/proc/net/tcp, IPv4)."""
+    with open("/proc/net/tcp") as table:
+        rows = [line.split() for line in table.readlines()[1:]]
+    return {row[1].rsplit(":", 1)[1] for row in rows if row[3] == "0A"}
+
+
+def test_viz_without_a_sink_keeps_its_recording_off() -> None:
+    """No sink: nothing buffered in memory and no server on any interface (docs/reliability.md)."""
+    import argparse
+
+    import rerun as rr
+
+    from services.viz.service import add_viewer_options, open_recording
+
+    parser = argparse.ArgumentParser()
+    add_viewer_options(parser)
+    before = _listening_ports()
+    rec = open_recording(parser.parse_args([]), "evcatcher-test-no-sink")
+    assert not rec.is_enabled()
+    rr.log("probe", rr.Scalars(1.0), recording=rec)  # a no-op on a disabled recording
+    assert _listening_ports() <= before  # no gRPC server opened (rerun's would bind 0.0.0.0)

@@ -38,8 +38,7 @@ APP_ID = "evcatcher"
 # (a shot streams ~60 predictions; a flood of shot ids or predictions must not grow memory).
 MAX_SHOTS = 32
 MAX_POINTS_PER_SHOT = 256
-# A served recording keeps at most this much (rerun drops the oldest data first). Without any
-# sink rerun would buffer the whole session in memory, so no sink means "serve".
+# A served recording keeps at most this much (rerun drops the oldest data first).
 SERVE_MEMORY_LIMIT = "256MiB"
 
 
@@ -290,6 +289,15 @@ def open_recording(args: argparse.Namespace, recording_id: str) -> Any:
     """A recording stream with the sinks the flags name (save, connect, serve, spawn)."""
     import rerun as rr
 
+    if not (args.save or args.connect or args.serve or args.spawn):
+        # Without a sink rerun would buffer the whole session in memory (+134 MiB per 2,000
+        # BEHIs, measured), and serving it would listen on every interface (rerun 0.41 binds
+        # 0.0.0.0; the default configs listen on loopback only). So: off, and say how to watch.
+        log.warning(
+            "viz: no sink given (--spawn, --connect URL, --serve, --save F.rrd): the dashboard "
+            "is off; `evcatcher viz --spawn` on this host shows it"
+        )
+        return rr.RecordingStream(APP_ID, recording_id=recording_id, default_enabled=False)
     rec = rr.RecordingStream(APP_ID, recording_id=recording_id)
     sinks: list[Any] = []
     if args.save:
@@ -300,16 +308,11 @@ def open_recording(args: argparse.Namespace, recording_id: str) -> Any:
     if sinks:
         rec.set_sinks(*sinks)
     if args.serve:
+        # rerun 0.41 serves on every interface: asked for explicitly, and said so.
         uri = rec.serve_grpc(server_memory_limit=SERVE_MEMORY_LIMIT)
         rr.serve_web_viewer(connect_to=uri, open_browser=False)
-        log.info("web viewer serving %s", uri)
-    elif not (sinks or args.spawn):
-        uri = rec.serve_grpc(server_memory_limit=SERVE_MEMORY_LIMIT)
         log.info(
-            "no sink given: serving %s (newest %s kept); `rerun %s` shows it",
-            uri,
-            SERVE_MEMORY_LIMIT,
-            uri,
+            "web viewer serving %s on every interface (newest %s kept)", uri, SERVE_MEMORY_LIMIT
         )
     if args.spawn:
         rec.spawn()

@@ -3,7 +3,7 @@
 The five services run on loopback behind a router (sensor with the simulated camera, infer
 with a tiny 32 px model, estimate, actuate, viz saving to a temporary .rrd). A real shot is
 fired and judged first; then, for ROUNDS rounds, every key of the rig gets PER_KEY payloads
-from tests/test_fuzz.py's generator (random bytes, wrong shapes, schemas and versions, NaN
+from tests/fuzzing.py's generator (random bytes, wrong shapes, schemas and versions, NaN
 and inf in every float field, out-of-range values, wrong types, missing and extra fields,
 deep nesting) plus HUGE payloads past the size limit, and the rail table gets malformed
 queries. After each round: every service alive, malformed counters == payloads sent per
@@ -28,7 +28,7 @@ from shared.keys import Keys
 from shared.messages import RailCommand, RailState, ShotResult
 from shared.session import wait_for_liveliness
 from tests.conftest import TINY_SIZE_PX, free_port
-from tests.test_fuzz import (
+from tests.fuzzing import (
     CATEGORIES,
     FuzzReport,
     StatsWatch,

@@ -32,12 +32,12 @@ bench: setup
 # The shipped model (models/behi.*): data, sample sets, training, export. See models/README.md.
 MODEL_DATA := runs/model
 EVC := $(VENV)/bin/evcatcher
-MODEL_TRAIN_FLAGS := --epochs 10 --lr 3e-4 --batch 32 --seed 0 --threads 1 --variant light \
+MODEL_TRAIN_FLAGS := --epochs 10 --lr 3e-4 --batch 32 --seed 0 --threads 2 --variant light \
 	--elapsed-input --coord-channels --ttc-from-impact --no-progress
 
 .PHONY: model model-data
 model-data: setup
-	$(EVC) dataset generate $(MODEL_DATA)/train --shots 800 --seed 1000 --force
+	$(EVC) dataset generate $(MODEL_DATA)/train --shots 2400 --seed 1000 --force
 	$(EVC) dataset generate $(MODEL_DATA)/val --shots 60 --seed 2000 --force
 	$(EVC) dataset generate $(MODEL_DATA)/test --shots 60 --seed 3000 --force
 	for split in train val test; do \
@@ -50,7 +50,7 @@ model: model-data
 	$(EVC) export models/behi.pt models/behi.onnx
 	$(EVC) eval --model models/behi.pt --samples $(MODEL_DATA)/test.npz --out models/behi-eval.md
 
-# The model for shots up to 20 m/s (models/behi-fast.*): same recipe, speeds 7-20 m/s, and the
+# The model for shots up to 20 m/s (models/behi-fast.*): the same flags on 800 shots at 7-20 m/s; the
 # best validation epoch is shipped.
 FAST_DATA := runs/fast
 .PHONY: model-fast

@@ -366,8 +366,8 @@ class EstimateSettings(Settings):
     # "line": the paper's x = b0 + b1 t; "drag" (ours): the same line on the clock on which
     # the flight is uniform under the ball's quadratic drag (services/estimate/wls.py
     # DragWarp): the impact is read where the ball has flown to the rail plane. "drag" has
-    # the lower mean error and median, "line" the lighter tail and more catches with the
-    # shipped model (docs/results.md), so "line" stays the default.
+    # the lower impact error in every mode; "line" caught as many shots or one more in the
+    # demo (docs/perception.md), so the paper's "line" stays the default.
     motion_model: Literal["line", "drag"] = "line"
     # A shot with no commit this long after it opened is given up: a safe command
     # (actuate.safe_action) with the reason, and a warning in the log.

@@ -27,12 +27,11 @@ from shared.config import load_config
 from shared.keys import Keys
 from shared.messages import RailCommand, RailState, ShotResult
 from shared.session import wait_for_liveliness
-from tests.conftest import TINY_SIZE_PX, free_port
+from tests.conftest import TINY_SIZE_PX, Collector, free_port
 from tests.fuzzing import (
     CATEGORIES,
     FuzzReport,
     StatsWatch,
-    Watch,
     fire_and_judge,
     fuzz_stack,
     malformed_accounted,
@@ -86,9 +85,9 @@ def main() -> int:
             assert host.router is not None
             session = host.router
             stats = StatsWatch(session, keys)
-            results = Watch(session, keys.result, ShotResult)
-            commands = Watch(session, keys.rail_command, RailCommand)
-            states = Watch(session, keys.rail_state, RailState)
+            results = Collector(session, keys.result, ShotResult)
+            commands = Collector(session, keys.rail_command, RailCommand)
+            states = Collector(session, keys.rail_state, RailState)
             first, first_command = fire_and_judge(session, keys, results, commands)
             print(f"before: shot caught={first.caught}, target {first_command.target_x_m:+.4f} m")
             stats.wait(lambda latest: set(host.processes) <= set(latest), 10.0)

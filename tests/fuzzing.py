@@ -45,7 +45,7 @@ from shared.messages import (
 )
 from shared.messages import Prediction as PredictionMessage
 from shared.wire import MAX_PAYLOAD_BYTES, Message, WireError, decode, encode
-from tests.conftest import TINY_SIZE_PX
+from tests.conftest import TINY_SIZE_PX, Collector
 
 pytestmark = pytest.mark.slow
 
@@ -330,35 +330,6 @@ def rss_kib(pid: int) -> int:
     raise RuntimeError(f"no VmRSS for process {pid}")
 
 
-class Watch:
-    """Every valid message on a key (invalid ones, e.g. our own fuzz, are skipped)."""
-
-    def __init__(self, session: zenoh.Session, key: str, kind: type[Message]) -> None:
-        self.items: list[Any] = []
-        self._kind = kind
-        self._changed = threading.Condition()
-        self._sub = session.declare_subscriber(key, self._on)
-
-    def _on(self, sample: Any) -> None:
-        try:
-            message = decode(sample.payload.to_bytes(), self._kind)
-        except WireError:
-            return
-        with self._changed:
-            self.items.append(message)
-            self._changed.notify_all()
-
-    def wait(self, condition: Any, timeout_s: float) -> bool:
-        deadline = time.monotonic() + timeout_s
-        with self._changed:
-            while not condition(self.items):
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return False
-                self._changed.wait(remaining)
-            return True
-
-
 class StatsWatch:
     """The latest ServiceStats of every service."""
 
@@ -430,7 +401,7 @@ CATCHABLE = FireShot(shot_id=2, seed=0)
 
 
 def fire_and_judge(
-    session: zenoh.Session, keys: Keys, results: Watch, commands: Watch
+    session: zenoh.Session, keys: Keys, results: Collector, commands: Collector
 ) -> tuple[ShotResult, RailCommand]:
     n_results, n_commands = len(results.items), len(commands.items)
     session.declare_publisher(keys.fire).put(encode(CATCHABLE))

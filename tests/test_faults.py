@@ -39,8 +39,7 @@ from shared.messages import (
 )
 from shared.session import now_ns
 from shared.wire import encode
-from tests.conftest import TINY_SIZE_PX, free_port
-from tests.test_services import Collector
+from tests.conftest import TINY_SIZE_PX, Collector, free_port
 
 pytestmark = pytest.mark.slow
 
@@ -293,6 +292,8 @@ def test_stale_and_unreachable_commands_are_refused_and_limits_hold(stack: Stack
     keys = Keys("sim")
     stack.ready()
     publisher = stack.router.declare_publisher(keys.rail_command)
+    # Publish only once actuate's subscriber is matched: a put before that is lost.
+    assert until(lambda: bool(publisher.matching_status.matching), 5.0)
     dropped_before = max(
         (s.dropped.get(keys.rail_command, 0) for s in stack.stats.items), default=0
     )

@@ -30,13 +30,12 @@ from shared.messages import (
 from shared.messages import Prediction as PredictionMessage
 from shared.session import wait_for_liveliness
 from shared.wire import Message, WireError, decode, encode
-from tests.conftest import free_port
+from tests.conftest import Collector, free_port
 from tests.fuzzing import (
     CATEGORIES,
     EXAMPLES,
     SUBSCRIBERS,
     StatsWatch,
-    Watch,
     bad_payloads,
     body_of,
     envelope,
@@ -112,9 +111,9 @@ def test_fuzzing_every_key_leaves_the_stack_up_counting_and_still(
         assert host.router is not None
         session = host.router
         stats = StatsWatch(session, keys)
-        results = Watch(session, keys.result, ShotResult)
-        commands = Watch(session, keys.rail_command, RailCommand)
-        states = Watch(session, keys.rail_state, RailState)
+        results = Collector(session, keys.result, ShotResult)
+        commands = Collector(session, keys.rail_command, RailCommand)
+        states = Collector(session, keys.rail_state, RailState)
         # A real shot first: routes warm, the model loaded, the reference answer.
         before_result, before_command = fire_and_judge(session, keys, results, commands)
         assert before_result.caught, before_result.reason
@@ -206,7 +205,7 @@ def test_well_formed_but_absurd_predictions_never_command_outside_the_span(
     ) as host:
         assert host.router is not None
         session = host.router
-        commands = Watch(session, keys.rail_command, RailCommand)
+        commands = Collector(session, keys.rail_command, RailCommand)
         block = zenoh.CongestionControl.BLOCK
         start_pub = session.declare_publisher(keys.shot_start, congestion_control=block)
         pred_pub = session.declare_publisher(keys.prediction, congestion_control=block)

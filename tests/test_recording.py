@@ -40,8 +40,8 @@ from shared.messages import (
 )
 from shared.session import now_ns, open_session, router_config
 from shared.wire import Message, decode, encode
-from tests.conftest import TINY_SIZE_PX, free_port
-from tests.test_services import Collector, _predictions, local_overrides, running
+from tests.conftest import TINY_SIZE_PX, Collector, free_port
+from tests.test_services import _predictions, local_overrides, running
 
 REPO = Path(__file__).resolve().parent.parent
 KEYS = Keys("sim")

@@ -2,15 +2,12 @@
 
 from __future__ import annotations
 
-import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
 
 import pytest
-import zenoh
 
 from evcatcher.cli import main as cli_main
 from evcatcher.launch import Host
@@ -27,8 +24,8 @@ from shared.messages import (
     ShotStart,
 )
 from shared.session import now_ns, wait_for_liveliness
-from shared.wire import Message, decode, encode
-from tests.conftest import TINY_SIZE_PX, free_port
+from shared.wire import decode, encode
+from tests.conftest import TINY_SIZE_PX, Collector, free_port
 
 pytestmark = pytest.mark.slow
 
@@ -53,32 +50,6 @@ def running(overrides: list[str], *, host: str = "local", tmp_path: Path) -> Ite
         startup_timeout_s=90,
     ) as started:
         yield started
-
-
-class Collector:
-    """Decodes every sample on a key into a list, with a way to wait for a condition."""
-
-    def __init__(self, session: zenoh.Session, key: str, kind: type[Message]) -> None:
-        self.items: list[Any] = []
-        self._changed = threading.Condition()
-        self._kind = kind
-        self._sub = session.declare_subscriber(key, self._on)
-
-    def _on(self, sample: Any) -> None:
-        message = decode(sample.payload.to_bytes(), self._kind)
-        with self._changed:
-            self.items.append(message)
-            self._changed.notify_all()
-
-    def wait(self, condition: Callable[[list[Any]], bool], timeout_s: float) -> bool:
-        deadline = time.monotonic() + timeout_s
-        with self._changed:
-            while not condition(self.items):
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return False
-                self._changed.wait(remaining)
-            return True
 
 
 def test_actuate_serves_its_table_and_state(tmp_path: Path) -> None:

@@ -472,7 +472,8 @@ def test_aedat4_replay_gives_the_commands_of_the_same_shots_from_memory(
 
     from shared.keys import Keys
     from shared.messages import RailCommand
-    from tests.test_services import Collector, local_overrides, running
+    from tests.conftest import Collector
+    from tests.test_services import local_overrides, running
 
     rig = RigConfig()
     generate_dataset(tmp_path / "ds", rig=rig, shots=3, seed=11, progress=False)

@@ -167,6 +167,14 @@ class BehiSettings(Settings):
     # Region of interest (x0, y0, width, height) in sensor pixels, cut out before the resize:
     # where the ball flies during the first ~200 ms with the default camera.
     crop_px: tuple[int, int, int, int] = (192, 64, 256, 192)
+    # Ours: a second channel, the same BEHI over the whole sensor at input_size_px, so the
+    # network still sees the ball once it has flown out of crop_px (after ~200 ms).
+    full_view: bool = False
+
+    @property
+    def channels(self) -> int:
+        """Channels of a BEHI as the network takes it: the crop, and the full view if on."""
+        return 2 if self.full_view else 1
 
     @model_validator(mode="after")
     def _crop(self) -> BehiSettings:
@@ -344,6 +352,11 @@ class InferSettings(Settings):
     threads: int = Field(2, ge=1, le=256)
 
 
+# The estimate service's trigger modes (EstimateSettings.mode; services/estimate/policy.py).
+TriggerMode = Literal["hardware", "network_ttc", "confidence", "deadline"]
+TRIGGER_MODES: tuple[TriggerMode, ...] = ("hardware", "network_ttc", "confidence", "deadline")
+
+
 class EstimateSettings(Settings):
     """The impact estimator and the policy that commits the one-shot rail command.
 
@@ -353,8 +366,9 @@ class EstimateSettings(Settings):
 
     # hardware: commit at the behi.count-th prediction after the trigger (the paper);
     # network_ttc: commit once the latest predicted TTC <= ttc_commit_s (the paper);
-    # confidence: commit once x_std < commit_std_m, or at the rail's deadline (ours).
-    mode: Literal["hardware", "network_ttc", "confidence"] = "hardware"
+    # confidence: commit once x_std < commit_std_m, or at the rail's deadline (ours);
+    # deadline: commit at the rail's deadline, the latest moment it can still get there (ours).
+    mode: TriggerMode = "hardware"
     ttc_commit_s: float = Field(0.210, gt=0, le=5.0)
     commit_std_m: float = Field(0.015, gt=0, le=1.0)
     # Fewest predictions a network_ttc or confidence commit rests on (a line needs two).
@@ -369,6 +383,9 @@ class EstimateSettings(Settings):
     # the lower impact error in every mode; "line" caught as many shots or one more in the
     # demo (docs/perception.md), so the paper's "line" stays the default.
     motion_model: Literal["line", "drag"] = "line"
+    # The impact time is the mean of t + ttc over every prediction since the trigger (0, the
+    # paper) or over the latest K (ours): the network's TTC improves as the ball nears.
+    impact_window: int = Field(0, ge=0, le=1000)
     # A shot with no commit this long after it opened is given up: a safe command
     # (actuate.safe_action) with the reason, and a warning in the log.
     timeout_s: float = Field(1.0, gt=0, le=60.0)

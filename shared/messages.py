@@ -12,9 +12,8 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
+from shared.config import TriggerMode
 from shared.wire import Message
-
-TriggerMode = Literal["hardware", "network_ttc", "confidence"]
 
 
 class Stamps(BaseModel):
@@ -52,7 +51,11 @@ class ShotStart(Message):
 
 
 class Behi(Message):
-    """One Binary Event History Image, bit-packed (np.packbits, row-major, W*H bits)."""
+    """One Binary Event History Image, bit-packed (np.packbits, row-major, C*H*W bits).
+
+    `channels` is 1, or 2 with `behi.full_view`: channel 0 is the crop, channel 1 the whole
+    sensor, both at width_px x height_px.
+    """
 
     schema_name = "behi"
     shot_id: int = Field(ge=0)
@@ -64,25 +67,32 @@ class Behi(Message):
     n_events: int = Field(ge=0)
     width_px: int = Field(gt=0, le=4096)
     height_px: int = Field(gt=0, le=4096)
+    channels: int = Field(1, ge=1, le=8)
     bits: bytes
     stamps: Stamps = Stamps()
 
     @model_validator(mode="after")
     def _sizes(self) -> Behi:
-        expected = (self.width_px * self.height_px + 7) // 8
+        expected = (self.channels * self.width_px * self.height_px + 7) // 8
         if len(self.bits) != expected:
             raise ValueError(
-                f"bits hold {len(self.bits)} bytes, a {self.width_px}x{self.height_px} BEHI needs {expected}"
+                f"bits hold {len(self.bits)} bytes, a {self.channels}x{self.width_px}x"
+                f"{self.height_px} BEHI needs {expected}"
             )
         if not self.start_us <= self.end_us:
             raise ValueError("start_us is after end_us")
         return self
 
-    def image(self) -> npt.NDArray[np.uint8]:
-        """The (height_px, width_px) uint8 0/1 image from the packed bits (np.packbits order)."""
-        count = self.width_px * self.height_px
+    def images(self) -> npt.NDArray[np.uint8]:
+        """The (channels, height_px, width_px) uint8 0/1 images from the packed bits."""
+        count = self.channels * self.width_px * self.height_px
         bits = np.unpackbits(np.frombuffer(self.bits, dtype=np.uint8), count=count)
-        return bits.reshape(self.height_px, self.width_px)
+        return bits.reshape(self.channels, self.height_px, self.width_px)
+
+    def image(self) -> npt.NDArray[np.uint8]:
+        """The (height_px, width_px) uint8 0/1 image of channel 0 (the crop)."""
+        image: npt.NDArray[np.uint8] = self.images()[0]
+        return image
 
 
 class Prediction(Message):

@@ -458,9 +458,16 @@ def test_warm_up_compiles_every_layout_the_live_pipeline_uses() -> None:
         kernels.any_cells,
     ]
     before = [len(d.signatures) for d in dispatchers]
-    for window in ("since_trigger", "sliding"):
+    for window, full_view in (
+        ("since_trigger", False),
+        ("sliding", False),
+        ("since_trigger", True),
+    ):
         pipeline = BehiPipeline(
-            BehiSettings(window=window), width_px=640, height_px=480, max_count=2
+            BehiSettings(window=window, full_view=full_view),
+            width_px=640,
+            height_px=480,
+            max_count=2,
         )
         pipeline.trigger(0, 0)
         events = np.zeros(3, EVENT_DTYPE)

@@ -6,12 +6,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pydantic import ValidationError
 
 from evcatcher.cli import main as cli_main
 from services.sensor.behi import BehiError
 from services.sensor.events import make_events
 from services.sensor.pipeline import BehiPipeline
 from shared.config import BehiSettings
+from shared.messages import Behi, Stamps
 from shared.sampleset import load_sampleset
 
 
@@ -59,6 +61,33 @@ def test_crop_cuts_before_the_resize() -> None:
     assert frame.image.shape == (16, 16)
     assert frame.image.sum() == 1
     assert frame.image[(30 - 16) // 2, (40 - 32) // 2] == 1
+
+
+def test_full_view_adds_the_whole_sensor_as_a_second_channel_on_the_wire() -> None:
+    pipeline = BehiPipeline(
+        _settings(crop_px=(32, 16, 32, 32), input_size_px=16, full_view=True),
+        width_px=64,
+        height_px=48,
+        max_count=1,
+    )
+    pipeline.trigger(0, 0)
+    pipeline.feed(make_events([10, 20], [1, 40], [1, 30], [1, 1]))  # the first outside the crop
+    (frame,) = pipeline.advance(10_000)
+    assert frame.images.shape == (2, 16, 16)
+    crop, full = frame.images
+    assert crop.sum() == 1
+    assert crop[(30 - 16) // 2, (40 - 32) // 2] == 1
+    # The full view: 4 x 3 px cells over 64 x 48; both events are in it.
+    assert full.sum() == 2
+    assert full[1 // 3, 1 // 4] == 1
+    assert full[30 // 3, 40 // 4] == 1
+    message = frame.message(Stamps())
+    assert (message.channels, message.width_px, message.height_px) == (2, 16, 16)
+    assert len(message.bits) == 2 * 16 * 16 // 8
+    np.testing.assert_array_equal(message.images(), frame.images)
+    np.testing.assert_array_equal(message.image(), crop)
+    with pytest.raises(ValidationError, match="a 1x16x16 BEHI needs 32"):
+        Behi.model_validate(message.model_dump() | {"channels": 1})
 
 
 def test_bad_crop_and_grey_resize_are_refused() -> None:

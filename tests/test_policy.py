@@ -17,7 +17,7 @@ from services.estimate.policy import (
     make_policy,
 )
 from services.estimate.wls import estimate_impact
-from shared.config import ConfigError, EstimateSettings, parse_config
+from shared.config import TRIGGER_MODES, ConfigError, EstimateSettings, parse_config
 
 TRIGGER_S = 1_000.0  # rig clock: far from zero on purpose
 PERIOD_S = 0.010
@@ -193,6 +193,25 @@ def test_confidence_commits_at_the_deadline_when_predictions_are_noisy() -> None
     assert policy.on_prediction(preds[len(fed)]) is None
 
 
+def test_deadline_mode_waits_for_the_deadline_however_tight_the_estimate() -> None:
+    config = parse_config({"estimate": {"mode": "deadline", "margin_s": 0.02}})
+    policy = make_policy(config, rail_move_s=_rail_move_s)
+    preds = _stream(30, sigma_m=0.002, seed=1)  # confident after a few (the test above)
+    policy.on_trigger(TRIGGER_S)
+    decisions = _feed(policy, preds)
+    assert len(decisions) == 1
+    index, decision = decisions[0]
+    assert decision.reason == "deadline"
+    deadline = TRIGGER_S + IMPACT_S - _rail_move_s(X0_M + VX_MPS * IMPACT_S) - 0.02
+    # The deadline of the (noisy) estimate is within a millisecond of the true one, and the
+    # first prediction at or after it commits, on every prediction before it.
+    assert isinstance(policy, ConfidencePolicy)
+    assert policy.deadline_s == pytest.approx(deadline, abs=0.001)
+    assert preds[index].t_s >= policy.deadline_s
+    assert preds[index - 1].t_s < deadline + 0.002
+    assert decision.n_predictions == index + 1
+
+
 def test_confidence_deadline_without_ticks() -> None:
     # A prediction that arrives past the deadline commits at once.
     policy = _confidence(commit_std_m=0.001, min_predictions=3, margin_s=0.3)
@@ -203,7 +222,7 @@ def test_confidence_deadline_without_ticks() -> None:
     assert decisions[0][1].reason == "deadline"
 
 
-@pytest.mark.parametrize("mode", ["hardware", "network_ttc", "confidence"])
+@pytest.mark.parametrize("mode", TRIGGER_MODES)
 def test_each_mode_commits_once_per_shot_and_reset_starts_a_new_one(mode: str) -> None:
     config = parse_config({"estimate": {"mode": mode}})
     policy = make_policy(config, rail_move_s=_rail_move_s)
@@ -247,6 +266,9 @@ def test_make_policy_picks_the_mode() -> None:
     assert isinstance(make_policy(confidence, rail_move_s=_rail_move_s), ConfidencePolicy)
     with pytest.raises(TypeError, match="rail_move_s"):
         make_policy(confidence)
+    deadline = parse_config({"estimate": {"mode": "deadline"}})
+    with pytest.raises(TypeError, match="'deadline' needs the rail's move time"):
+        make_policy(deadline)
 
 
 @pytest.mark.parametrize(
@@ -258,6 +280,7 @@ def test_make_policy_picks_the_mode() -> None:
         ({"commit_std_m": -0.01}, "estimate.commit_std_m"),
         ({"margin_s": -0.1}, "estimate.margin_s"),
         ({"timeout_s": 0}, "estimate.timeout_s"),
+        ({"impact_window": -1}, "estimate.impact_window"),
         ({"behi_count": 12}, "estimate.behi_count: unknown setting"),
     ],
 )

@@ -14,6 +14,7 @@ from evcatcher.launch import Host
 from shared.config import RigConfig, load_config
 from shared.keys import Keys
 from shared.messages import (
+    Behi,
     FireShot,
     Prediction,
     RailCommand,
@@ -181,6 +182,75 @@ connect = ["tcp/127.0.0.1:{port_a}"]
 """
     )
     return config
+
+
+def test_deadline_mode_commits_at_the_rails_deadline_over_the_wire(tmp_path: Path) -> None:
+    from services.actuate.records import PositionRecords
+    from services.estimate.policy import rail_move_time
+
+    port = free_port()
+    overrides = local_overrides(port, ["estimate", "actuate"], **{"estimate.mode": '"deadline"'})
+    config = RigConfig()
+    # The line x = 0.5 t to t = 0.41 s: the rail's move to 0.205 m, from actuate's own table.
+    deadline_s = 0.41 - rail_move_time(PositionRecords(config.rail).table())(0.205)
+    deadline_s -= config.estimate.margin_s
+    with running(overrides, tmp_path=tmp_path) as host:
+        assert host.router is not None
+        keys = Keys("sim")
+        commands = Collector(host.router, keys.rail_command, RailCommand)
+        start_pub = host.router.declare_publisher(keys.shot_start)
+        pred_pub = host.router.declare_publisher(keys.prediction)
+        trigger_us = now_ns() // 1000
+        start_pub.put(
+            encode(ShotStart(shot_id=7, trigger_us=trigger_us, source="sim", wall_ns=now_ns()))
+        )
+        # Tight enough for the confidence mode to commit at the third; deadline waits.
+        for prediction in _predictions(trigger_us, n=40, ttc0_s=0.41, sigma_m=0.0001):
+            if commands.wait(bool, 0.01):
+                break
+            pred_pub.put(encode(prediction))
+        assert commands.wait(bool, 2.0), "no command"
+        time.sleep(0.2)
+        assert len(commands.items) == 1
+        command = commands.items[0]
+        issued_s = (command.issued_us - trigger_us) / 1e6
+        # Committed on the first prediction or 5 ms tick at or after the deadline.
+        assert deadline_s <= issued_s < deadline_s + 0.012, (issued_s, deadline_s)
+        assert command.target_x_m == pytest.approx(0.205, abs=1e-6)
+
+
+def test_full_view_behis_reach_a_two_channel_model_and_a_one_channel_one_is_refused(
+    tmp_path: Path,
+) -> None:
+    from services.infer.smoke import smoke_model
+
+    model = smoke_model(tmp_path / "model", size_px=TINY_SIZE_PX, channels=2)
+    port = free_port()
+    settings = {
+        "behi.full_view": "true",
+        "behi.input_size_px": str(TINY_SIZE_PX),
+        "infer.model_path": f'"{model}"',
+    }
+    with running(local_overrides(port, ["sensor", "infer"], **settings), tmp_path=tmp_path) as host:
+        assert host.router is not None
+        keys = Keys("sim")
+        behis = Collector(host.router, keys.behi, Behi)
+        predictions = Collector(host.router, keys.prediction, Prediction)
+        host.router.declare_publisher(keys.fire).put(encode(FireShot(shot_id=0, seed=3)))
+        assert predictions.wait(lambda items: len(items) >= 12, 10.0)
+        assert behis.wait(lambda items: len(items) >= 12, 1.0)
+        images = behis.items[-1].images()
+        assert images.shape == (2, TINY_SIZE_PX, TINY_SIZE_PX)
+        assert images[1].sum() > 0  # the whole sensor holds the ball's trail too
+    # A rig without full_view sends one channel: infer refuses the model at start-up, with
+    # the check it makes there (config.behi.channels against the model's input).
+    from services.infer.checkpoint import InputMismatchError
+    from services.infer.runtime import load_predictor
+
+    predictor = load_predictor(model, "onnx", threads=1)
+    channels = RigConfig().behi.channels
+    with pytest.raises(InputMismatchError, match="2x32x32"):
+        predictor.check("behi", channels, TINY_SIZE_PX)
 
 
 def test_two_host_split_with_two_launchers(tmp_path: Path, tiny_onnx: Path) -> None:

@@ -103,7 +103,8 @@ def test_outlier_with_large_sigma_is_down_weighted() -> None:
 
 @pytest.mark.parametrize("weighted", [True, False])
 @pytest.mark.parametrize("t_offset_s", [0.0, 12_345.678])
-def test_online_matches_batch(weighted: bool, t_offset_s: float) -> None:
+@pytest.mark.parametrize("window", [0, 1, 5])
+def test_online_matches_batch(weighted: bool, t_offset_s: float, window: int) -> None:
     for seed in range(20):
         rng = np.random.default_rng(seed)
         n = int(rng.integers(2, 40))
@@ -112,20 +113,45 @@ def test_online_matches_batch(weighted: bool, t_offset_s: float) -> None:
         x = rng.uniform(-0.3, 0.3) + rng.uniform(-2, 2) * (t - t_offset_s)
         x = x + sigma * rng.standard_normal(n)
         ttc = rng.uniform(0.0, 0.4, n)
-        online = OnlineImpactEstimator(weighted=weighted)
+        online = OnlineImpactEstimator(weighted=weighted, impact_window=window)
         for i in range(n):
             assert online.add(float(t[i]), float(x[i]), float(sigma[i]), float(ttc[i]))
             if i == 0:
                 continue
             a = online.estimate()
             b = estimate_impact(
-                t[: i + 1], x[: i + 1], sigma[: i + 1], ttc[: i + 1], weighted=weighted
+                t[: i + 1],
+                x[: i + 1],
+                sigma[: i + 1],
+                ttc[: i + 1],
+                weighted=weighted,
+                impact_window=window,
             )
             assert a.n == b.n == i + 1
             for name in ("x_impact_m", "t_impact_s", "b1_mps", "x_std_m", "t_std_s"):
                 assert getattr(a, name) == pytest.approx(getattr(b, name), rel=1e-12, abs=1e-12)
         # b0 is the line at t = 0, far from the data when t is on the rig clock.
         assert a.b0_m == pytest.approx(b.b0_m, rel=1e-9)
+
+
+def test_impact_window_averages_only_the_latest_impact_times() -> None:
+    t = np.linspace(0.01, 0.25, 25)
+    x = 0.05 + 0.6 * t
+    sigma = np.full(t.shape, 0.003)
+    # Early TTCs 80 ms late, the last five exact: the paper's mean keeps the early ones.
+    ttc = IMPACT_S - t + np.where(np.arange(t.size) < 20, 0.080, 0.0)
+    every = estimate_impact(t, x, sigma, ttc)
+    latest = estimate_impact(t, x, sigma, ttc, impact_window=5)
+    assert every.t_impact_s == pytest.approx(IMPACT_S + 0.064)
+    assert latest.t_impact_s == pytest.approx(IMPACT_S)
+    assert latest.x_impact_m == pytest.approx(0.05 + 0.6 * IMPACT_S)
+    assert latest.t_std_s == pytest.approx(0.0, abs=1e-12)  # five exact impact times
+    assert every.t_std_s > 0.005  # std 33 ms over 25 values
+    # The line is still fitted to every prediction; a window longer than the shot is "all".
+    assert latest.b1_mps == pytest.approx(every.b1_mps)
+    assert estimate_impact(t, x, sigma, ttc, impact_window=100).t_impact_s == every.t_impact_s
+    with pytest.raises(EstimateError, match="impact_window"):
+        OnlineImpactEstimator(impact_window=-1)
 
 
 def test_uncertainty_shrinks_with_points_and_grows_with_noise() -> None:

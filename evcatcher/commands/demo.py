@@ -26,7 +26,7 @@ import numpy as np
 from tqdm import tqdm
 
 from shared.cli import add_config_options, config_from_args
-from shared.config import RigConfig
+from shared.config import TRIGGER_MODES, RigConfig
 from shared.errors import EvcatcherError
 from shared.messages import Estimate, FireShot, RailCommand, RailState, ShotResult, ShotTruth
 from shared.wire import Message, WireError, decode, encode
@@ -347,9 +347,7 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--seed", type=int, default=0, help="shot seed (shot i is drawn from (seed, i))"
     )
-    parser.add_argument(
-        "--mode", choices=["hardware", "network_ttc", "confidence"], help="trigger mode"
-    )
+    parser.add_argument("--mode", choices=TRIGGER_MODES, help="trigger mode")
     parser.add_argument(
         "--speed", type=float, nargs=2, metavar=("MIN", "MAX"), help="launch speed range, m/s"
     )

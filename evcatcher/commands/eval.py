@@ -5,7 +5,7 @@
 
 Writes a markdown report: the four metrics per model beside the paper's numbers, the
 uncertainty ablation (weighted vs equal weights) and the trigger-mode table (hardware,
-network TTC, confidence), and next to it PNG plots: predictions with their uncertainty
+network TTC, confidence, deadline), and next to it PNG plots: predictions with their uncertainty
 circles over time for a few shots, and error histograms.
 """
 
@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from shared.cli import add_config_options, config_from_args
-from shared.config import RigConfig
+from shared.config import TRIGGER_MODES, RigConfig
 from shared.errors import EvcatcherError
 
 if TYPE_CHECKING:
@@ -116,7 +116,7 @@ def _motion_rows(
     from evcatcher.evaluate import evaluate
 
     rows = []
-    for mode in ("hardware", "network_ttc", "confidence"):
+    for mode in TRIGGER_MODES:
         cells = []
         for model in ("line", "drag"):
             settings = base.estimate.model_copy(update={"mode": mode, "motion_model": model})
@@ -149,6 +149,9 @@ def run(args: argparse.Namespace) -> int:
         "# Evaluation",
         "",
         "Deadline for per-frame metrics: 160 ms after the trigger. Errors are mean +- std.",
+        f"Estimator (`[estimate]`): motion_model = {base.estimate.motion_model!r} (the motion-model"
+        f" table shows both), impact_window = {base.estimate.impact_window} (0: every prediction,"
+        f" the paper), margin_s = {base.estimate.margin_s}.",
         "",
     ]
     main_rows = [HEADER, "|---|---|---|---|---|"]
@@ -164,7 +167,7 @@ def run(args: argparse.Namespace) -> int:
         predictions = predict_all(predictor, samples)
         name = f"{samples.representation} ({Path(model_path).name})"
         per_mode = {}
-        for mode in ("hardware", "network_ttc", "confidence"):
+        for mode in TRIGGER_MODES:
             for weighted in (True, False):
                 config = base.model_copy(
                     update={
@@ -196,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
             )
         )
         motion_rows += _motion_rows(base, samples, predictions, name=name, move_s=move_s)
-        for mode in ("hardware", "network_ttc", "confidence"):
+        for mode in TRIGGER_MODES:
             metrics = per_mode[(mode, True)]
             commit = f"{np.median(metrics.commit_ms):.0f}" if metrics.commit_ms.size else "-"
             committed = f"{metrics.impact_mm.size}/{samples.impact_x_m.shape[0]}"

@@ -1,7 +1,7 @@
 """When to commit the one-shot rail command: the trigger policies, as pure logic.
 
 The rail takes one command per shot (a position index over GPIO), so a policy decides once
-when the impact estimate is good enough, or can wait no longer. Three modes
+when the impact estimate is good enough, or can wait no longer. Four modes
 (`EstimateSettings.mode`):
 
 - `hardware` (the paper): the launcher's photoresistor trigger opens the shot; commit at the
@@ -16,6 +16,8 @@ when the impact estimate is good enough, or can wait no longer. Three modes
   impact from the centre in time: t_impact - rail_move_s(|x_impact|) - margin_s, with the
   latest estimate of at least `min_predictions` predictions. The first prediction opens the
   shot when no trigger came.
+- `deadline` (ours): commit at that deadline, never before: every prediction the rail can
+  still wait for goes into the estimate.
 
 Times: every `t_s` / `now_s` passed in, and every time in a Decision, is on one clock (the
 rig clock, in seconds). A prediction's `t_s` is its BEHI's time (its last event); the
@@ -162,9 +164,11 @@ class _ShotPolicy(ABC):
         self._settings = settings
         self._reach = reach
         self._estimator: OnlineImpactEstimator | DragImpactEstimator = (
-            OnlineImpactEstimator(weighted=settings.weighted)
+            OnlineImpactEstimator(weighted=settings.weighted, impact_window=settings.impact_window)
             if warp is None
-            else DragImpactEstimator(warp, weighted=settings.weighted)
+            else DragImpactEstimator(
+                warp, weighted=settings.weighted, impact_window=settings.impact_window
+            )
         )
         self._n_ignored = 0
         self._n_abandoned = 0
@@ -347,7 +351,8 @@ class NetworkTtcPolicy(_ShotPolicy):
 
 
 class ConfidencePolicy(_ShotPolicy):
-    """Commit when the estimate is tight enough, or at the rail's deadline.
+    """Commit when the estimate is tight enough (`commits_when_confident`), or at the rail's
+    deadline.
 
     rail_move_s(distance_m) is the rail's rest-to-rest move time from the centre over
     distance_m (the actuate service's closed-form S-curve time); it should clip the
@@ -361,8 +366,10 @@ class ConfidencePolicy(_ShotPolicy):
         rail_move_s: Callable[[float], float],
         reach: RailReach | None = None,
         warp: DragWarp | None = None,
+        commits_when_confident: bool = True,
     ) -> None:
         self._rail_move_s = rail_move_s
+        self._commits_when_confident = commits_when_confident
         super().__init__(settings, reach=reach, warp=warp)
 
     def reset(self) -> None:
@@ -383,7 +390,7 @@ class ConfidencePolicy(_ShotPolicy):
         if estimate is not None:
             self._latest = estimate
             self._deadline_s = self._deadline(estimate)
-            if estimate.x_std_m < self._settings.commit_std_m:
+            if self._commits_when_confident and estimate.x_std_m < self._settings.commit_std_m:
                 return self._commit(estimate, pred.t_s, "confident")
         return self._at_deadline(pred.t_s)
 
@@ -423,7 +430,7 @@ def make_policy(
     config: RigConfig, *, rail_move_s: Callable[[float], float] | None = None
 ) -> TriggerPolicy:
     """The policy config.estimate.mode names, refusing impacts beyond config.rail's reach;
-    the confidence mode needs rail_move_s."""
+    the confidence and deadline modes need rail_move_s."""
     settings = config.estimate
     reach = RailReach.of(config.rail)
     warp = DragWarp.of(config.ball, config.launcher) if settings.motion_model == "drag" else None
@@ -432,5 +439,11 @@ def make_policy(
     if settings.mode == "network_ttc":
         return NetworkTtcPolicy(settings, reach=reach, warp=warp)
     if rail_move_s is None:
-        raise TypeError("estimate.mode 'confidence' needs the rail's move time (rail_move_s)")
-    return ConfidencePolicy(settings, rail_move_s=rail_move_s, reach=reach, warp=warp)
+        raise TypeError(f"estimate.mode {settings.mode!r} needs the rail's move time (rail_move_s)")
+    return ConfidencePolicy(
+        settings,
+        rail_move_s=rail_move_s,
+        reach=reach,
+        warp=warp,
+        commits_when_confident=settings.mode == "confidence",
+    )

@@ -2,8 +2,8 @@
 
 It feeds every prediction of the open shot to the configured trigger policy
 (`estimate.mode`), publishes the running estimate for the dashboard, and when the policy
-commits, publishes the committed estimate and the rail command. In the confidence mode it
-asks the actuate service for its position records and move times first, so the deadline is
+commits, publishes the committed estimate and the rail command. In the confidence and
+deadline modes it asks the actuate service for its position records and move times first, so the deadline is
 the real rail's.
 
 It is also the commander the actuator's watchdog listens for: a Heartbeat every
@@ -116,7 +116,7 @@ class EstimateService:
             if message.shot_id == self._given_up:
                 return  # a straggler of a shot already given up
             if message.shot_id != self._shot_id:
-                # A shot we saw no trigger for (network_ttc and confidence need none).
+                # A shot we saw no trigger for (only the hardware mode needs one).
                 if self.policy.state == "open" and self._shot_id >= 0:
                     return  # a straggler from an older shot
                 self._shot_id = message.shot_id
@@ -245,7 +245,7 @@ def main(argv: list[str] | None = None) -> int:
     args, config = service_arguments("estimate", argv)
     runtime = ServiceRuntime(config, service="estimate", host=args.host)
     table = None
-    if config.estimate.mode == "confidence":
+    if config.estimate.mode in ("confidence", "deadline"):
         table = fetch_rail_table(runtime, timeout_s=30.0)
     service = EstimateService(runtime, rail_table=table)
     runtime.serve(tick=service.tick, tick_s=0.005)

@@ -10,6 +10,12 @@ by weighted least squares with S = diag(1 / sigma_i^2),
 (the paper prints X and T swapped; docs SYSTEM.md erratum 2). The impact time is
 t_bar = mean(t_i + ttc_i) and the impact point x_impact = b0 + b1 t_bar.
 
+Ours, `impact_window = K` (`estimate.impact_window`): t_bar is the mean over the latest K
+predictions only. The network's TTC gets better as the ball comes closer (the shipped
+model: 70 ms of impact-time error per frame in the first 50 ms, 20-30 ms past 200 ms), so
+the paper's mean over every prediction since the trigger keeps the early, poor ones; the
+line itself is still fitted to every prediction.
+
 Uncertainty, the number the confidence trigger commits on:
 
 - The line's covariance is the sandwich (T'WT)^-1 T'W Sigma W T (T'WT)^-1 with the fit's
@@ -21,8 +27,9 @@ Uncertainty, the number the confidence trigger commits on:
   are learned and may be too small); points that scatter less never narrow it below what
   the sigmas claim. That floor is deliberate: two points, or a lucky run of points on a
   line, must not claim a near-zero error and make the confidence trigger commit early.
-- The impact time's std is std(t_i + ttc_i) / sqrt(N) (sample std, N - 1 degrees of
-  freedom); it reaches x through the slope: x_std^2 = var(line at t_bar) + b1^2 t_std^2.
+- The impact time's std is std(t_i + ttc_i) / sqrt(M) over the M predictions it averages
+  (sample std, M - 1 degrees of freedom; none with M = 1); it reaches x through the slope:
+  x_std^2 = var(line at t_bar) + b1^2 t_std^2.
   The x and TTC errors are taken as independent.
 
 Numerics: every estimate is solved from running moment sums (the same code path for the
@@ -33,6 +40,7 @@ from the first accepted prediction so that rig-clock times (large t) keep their 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -116,6 +124,7 @@ def _spans_time(fit: _Moments) -> bool:
 def _solve(
     *,
     n: int,
+    n_tau: int,
     t0_s: float,
     x0_m: float,
     tau0_s: float,
@@ -130,8 +139,9 @@ def _solve(
 
     `fit` holds the fit weights w, `chi` the weights 1/sigma^2 of the chi-square, `spread`
     the weights w^2 sigma^2 of the sandwich (None when weighted: it equals `fit`).
-    `s_tau_s`, `s_tau2_s2` are sum(d) and sum(d^2) of d = t + ttc - t0_s - tau0_s, where
-    tau0_s is the first prediction's ttc: an exact t + ttc then has an exact zero spread.
+    `s_tau_s`, `s_tau2_s2` are sum(d) and sum(d^2) of d = t + ttc - t0_s - tau0_s over the
+    n_tau predictions the impact time averages, where tau0_s is the first prediction's ttc:
+    an exact t + ttc then has an exact zero spread.
     """
     if n < 2:
         raise EstimateError(f"an impact estimate needs at least 2 predictions, got {n}")
@@ -167,13 +177,15 @@ def _solve(
         reduced_chi2 = max(chi2, 0.0) / (n - 2)
         scale = max(1.0, reduced_chi2)
 
-    d_mean_s = s_tau_s / n
-    tau_var_s2 = max(s_tau2_s2 - n * d_mean_s * d_mean_s, 0.0) / (n - 1)
+    d_mean_s = s_tau_s / n_tau
+    tau_var_s2 = (
+        max(s_tau2_s2 - n_tau * d_mean_s * d_mean_s, 0.0) / (n_tau - 1) if n_tau > 1 else 0.0
+    )
     tau_mean_s = tau0_s + d_mean_s
-    t_std_s = math.sqrt(tau_var_s2 / n)
+    t_std_s = math.sqrt(tau_var_s2 / n_tau)
     line_var_m2 = scale * (c00 + 2.0 * c01 * tau_mean_s + c11 * tau_mean_s * tau_mean_s)
     line_std_m = math.sqrt(max(line_var_m2, 0.0))
-    x_std_m = math.sqrt(line_std_m * line_std_m + b1 * b1 * tau_var_s2 / n)
+    x_std_m = math.sqrt(line_std_m * line_std_m + b1 * b1 * t_std_s * t_std_s)
     return ImpactEstimate(
         x_impact_m=x0_m + a0 + b1 * tau_mean_s,
         t_impact_s=t0_s + tau_mean_s,
@@ -206,12 +218,14 @@ def estimate_impact(
     ttc_s: npt.ArrayLike,
     *,
     weighted: bool = True,
+    impact_window: int = 0,
 ) -> ImpactEstimate:
     """Fit the line to N predictions and extrapolate it to the mean predicted impact time.
 
     t_s, x_m, sigma_m, ttc_s: shape (N,), float (converted to float64), N >= 2: each
     prediction's time, ball x, its sigma (> 0) and time to collision. `weighted=False` is the
-    ablation with equal weights (sigma then only feeds the uncertainty).
+    ablation with equal weights (sigma then only feeds the uncertainty). `impact_window`
+    K > 0 averages the impact time over the last K predictions only (0: all, the paper).
     Raises EstimateError on N < 2, mismatched shapes, non-finite values, sigma <= 0, or
     times that are all equal.
     """
@@ -238,7 +252,7 @@ def estimate_impact(
     t0_s, x0_m, tau0_s = float(t[0]), float(x[0]), float(ttc[0])
     dt = t - t0_s
     dx = x - x0_m
-    tau = dt + (ttc - tau0_s)
+    tau = (dt + (ttc - tau0_s))[-impact_window if impact_window > 0 else 0 :]
     chi = _Moments.of(inv_var, dt, dx)
     if weighted:
         fit, spread = chi, None
@@ -246,6 +260,7 @@ def estimate_impact(
         fit, spread = _Moments.of(np.ones(n), dt, dx), _Moments.of(sigma * sigma, dt, dx)
     return _solve(
         n=n,
+        n_tau=tau.shape[0],
         t0_s=t0_s,
         x0_m=x0_m,
         tau0_s=tau0_s,
@@ -262,13 +277,17 @@ class OnlineImpactEstimator:
     """The same estimate as `estimate_impact`, updated in O(1) per prediction.
 
     `add` keeps running sums of w, w t, w t^2, w x, w t x, w x^2 (and, for the unweighted
-    ablation, of 1/sigma^2 and sigma^2 moments) and of tau = t + ttc and tau^2; `estimate`
-    solves them in O(1). A prediction that is non-finite or has sigma <= 0 is rejected:
-    `add` returns False and counts it in `n_rejected`.
+    ablation, of 1/sigma^2 and sigma^2 moments) and of tau = t + ttc and tau^2 (over the
+    last `impact_window` predictions when it is > 0: the sums over at most K kept values);
+    `estimate` solves them in O(1). A prediction that is non-finite or has sigma <= 0 is
+    rejected: `add` returns False and counts it in `n_rejected`.
     """
 
-    def __init__(self, *, weighted: bool = True) -> None:
+    def __init__(self, *, weighted: bool = True, impact_window: int = 0) -> None:
+        if impact_window < 0:
+            raise EstimateError(f"impact_window is {impact_window}; it must be >= 0 (0: all)")
         self._weighted = weighted
+        self._impact_window = impact_window
         self.reset()
 
     def reset(self) -> None:
@@ -283,10 +302,15 @@ class OnlineImpactEstimator:
         self._spread: _Moments | None = None if self._weighted else _Moments()
         self._s_tau_s = 0.0
         self._s_tau2_s2 = 0.0
+        self._recent_tau: deque[float] = deque(maxlen=self._impact_window or None)
 
     @property
     def weighted(self) -> bool:
         return self._weighted
+
+    @property
+    def impact_window(self) -> int:
+        return self._impact_window
 
     @property
     def n(self) -> int:
@@ -326,23 +350,33 @@ class OnlineImpactEstimator:
             self._fit.add(1.0, dt, dx)
             self._spread.add(variance, dt, dx)
         tau = dt + (ttc_s - self._tau0_s)
-        self._s_tau_s += tau
-        self._s_tau2_s2 += tau * tau
+        if self._impact_window:
+            self._recent_tau.append(tau)
+        else:
+            self._s_tau_s += tau
+            self._s_tau2_s2 += tau * tau
         self._n += 1
         return True
 
     def estimate(self) -> ImpactEstimate:
         """The estimate from every accepted prediction; EstimateError if not `ready`."""
+        if self._impact_window:
+            # At most K values: summed afresh, so no running sum drifts as values leave.
+            recent = self._recent_tau
+            n_tau, s_tau, s_tau2 = len(recent), sum(recent), sum(v * v for v in recent)
+        else:
+            n_tau, s_tau, s_tau2 = self._n, self._s_tau_s, self._s_tau2_s2
         return _solve(
             n=self._n,
+            n_tau=n_tau,
             t0_s=self._t0_s,
             x0_m=self._x0_m,
             tau0_s=self._tau0_s,
             fit=self._fit,
             chi=self._chi,
             spread=self._spread,
-            s_tau_s=self._s_tau_s,
-            s_tau2_s2=self._s_tau2_s2,
+            s_tau_s=s_tau,
+            s_tau2_s2=s_tau2,
             weighted=self._weighted,
         )
 
@@ -393,9 +427,9 @@ class DragImpactEstimator:
     a few dozen. Times are seconds since the launch (the policy's shot origin, the trigger).
     """
 
-    def __init__(self, warp: DragWarp, *, weighted: bool = True) -> None:
+    def __init__(self, warp: DragWarp, *, weighted: bool = True, impact_window: int = 0) -> None:
         self._warp = warp
-        self._line = OnlineImpactEstimator(weighted=weighted)
+        self._line = OnlineImpactEstimator(weighted=weighted, impact_window=impact_window)
         self._rows: list[tuple[float, float, float, float]] = []
 
     def reset(self) -> None:
@@ -433,4 +467,11 @@ class DragImpactEstimator:
         t, x, sigma, ttc = (np.array(column) for column in zip(*self._rows, strict=True))
         warped = self._warp.warp(t, line.t_impact_s)
         # ttc moved with the clock, so that mean(w + ttc') is still T.
-        return estimate_impact(warped, x, sigma, t + ttc - warped, weighted=self.weighted)
+        return estimate_impact(
+            warped,
+            x,
+            sigma,
+            t + ttc - warped,
+            weighted=self.weighted,
+            impact_window=self._line.impact_window,
+        )

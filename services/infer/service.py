@@ -29,7 +29,7 @@ MAX_QUEUED = 64
 
 
 # The [behi] settings that change what a BEHI looks like to the network.
-_BEHI_CONTRACT = ("window", "input_size_px", "resize", "crop_px", "period_s")
+_BEHI_CONTRACT = ("window", "input_size_px", "resize", "crop_px", "period_s", "full_view")
 
 
 def check_behi_settings(predictor: Predictor, settings: BehiSettings, *, model_path: str) -> None:
@@ -59,7 +59,7 @@ class InferService:
                 f"{runtime.config.infer.model_path} was trained on {spec.representation} inputs; "
                 "the live sensor publishes BEHIs"
             )
-        predictor.check(spec.representation, 1, size)
+        predictor.check(spec.representation, runtime.config.behi.channels, size)
         check_behi_settings(
             predictor, runtime.config.behi, model_path=runtime.config.infer.model_path
         )
@@ -71,12 +71,15 @@ class InferService:
 
     def on_behi(self, message: Behi) -> None:
         size = self.runtime.config.behi.input_size_px
-        if message.width_px != size or message.height_px != size:
+        channels = self.runtime.config.behi.channels
+        if message.width_px != size or message.height_px != size or message.channels != channels:
             self.runtime.count("malformed", self.runtime.keys.behi)
             log.warning(
-                "BEHI of %dx%d, the model takes %dx%d",
+                "BEHI of %dx%dx%d, the model takes %dx%dx%d",
+                message.channels,
                 message.width_px,
                 message.height_px,
+                channels,
                 size,
                 size,
             )
@@ -112,7 +115,7 @@ class InferService:
                 self.runtime.count("dropped", self.runtime.keys.behi, len(batch))
 
     def _infer(self, batch: list[tuple[Behi, int]]) -> None:
-        images = np.stack([message.image() for message, _ in batch])[:, None]
+        images = np.stack([message.images() for message, _ in batch])
         elapsed = np.array([message.elapsed_s for message, _ in batch])
         x_m, sigma_m, ttc_s = self.predictor.predict(images, elapsed)
         done_ns = now_ns()

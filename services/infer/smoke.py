@@ -17,14 +17,15 @@ from shared.config import ModelSettings, TrainSettings
 from shared.sampleset import SampleSet
 
 
-def smoke_model(folder: Path, *, size_px: int, behis_per_shot: int = 12) -> Path:
-    """Train and export a light BEHI model for size_px x size_px inputs; the .onnx path."""
+def smoke_model(folder: Path, *, size_px: int, behis_per_shot: int = 12, channels: int = 1) -> Path:
+    """Train and export a light BEHI model for (channels, size_px, size_px) inputs (2 with
+    behi.full_view); the .onnx path."""
     rng = np.random.default_rng(0)
     shots = 2
     t_s = np.tile(np.arange(1, behis_per_shot + 1) * 0.01, shots)
     n = t_s.size
     samples = SampleSet(
-        inputs=(rng.random((n, 1, size_px, size_px)) < 0.05).astype(np.uint8),
+        inputs=(rng.random((n, channels, size_px, size_px)) < 0.05).astype(np.uint8),
         t_s=t_s,
         elapsed_s=t_s,
         x_m=rng.uniform(-0.1, 0.1, n),

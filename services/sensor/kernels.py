@@ -162,7 +162,8 @@ def warm_up() -> None:
     frozen = np.zeros((2, 3), np.uint8)
     frozen.flags.writeable = False
     # numba compiles each layout apart: a contiguous image, a crop (a strided view) of a
-    # writable one, and the live sensor's crop of the accumulator's read-only view (a
-    # compile on the first live BEHI took long enough to lose the first shot).
-    for image in (frozen.copy(), np.zeros((2, 3), np.uint8)[:, :2], frozen[:, :2]):
+    # writable one, and the live sensor's crop of the accumulator's read-only view and that
+    # whole view (behi.full_view) (a compile on the first live BEHI took long enough to lose
+    # the first shot).
+    for image in (frozen.copy(), np.zeros((2, 3), np.uint8)[:, :2], frozen[:, :2], frozen):
         any_cells(image, cells, cells, np.zeros((1, 1), dtype=np.uint8))

@@ -30,10 +30,17 @@ class BehiFrame:
     t_us: int  # last event in the image, end_us - 1 when empty
     elapsed_s: float  # how long the image has been accumulating
     n_events: int
-    image: npt.NDArray[np.uint8]  # (S, S) uint8 0/1
+    images: npt.NDArray[np.uint8]  # (C, S, S) uint8 0/1: the crop (and the full view)
+
+    @property
+    def image(self) -> npt.NDArray[np.uint8]:
+        """(S, S) uint8 0/1: channel 0, the crop."""
+        image: npt.NDArray[np.uint8] = self.images[0]
+        return image
 
     def message(self, stamps: Stamps) -> Behi:
-        """The wire message of this BEHI (bit-packed image)."""
+        """The wire message of this BEHI (bit-packed images)."""
+        channels, height, width = self.images.shape
         return Behi(
             shot_id=self.shot_id,
             index=self.index,
@@ -42,9 +49,10 @@ class BehiFrame:
             t_us=self.t_us,
             elapsed_s=self.elapsed_s,
             n_events=self.n_events,
-            width_px=self.image.shape[1],
-            height_px=self.image.shape[0],
-            bits=pack_behi(self.image),
+            width_px=width,
+            height_px=height,
+            channels=channels,
+            bits=pack_behi(self.images.reshape(channels * height, width)),
             stamps=stamps,
         )
 
@@ -103,6 +111,10 @@ class BehiPipeline:
         frames = []
         while (end_us := self.next_end_us()) is not None and end_us <= now_us:
             image = self.accumulator.image(end_us, copy=False)  # cropped and resized at once
+            size, mode = self.settings.input_size_px, self.settings.resize
+            channels = [resize_binary(image[self._rows, self._cols], size, mode)]
+            if self.settings.full_view:
+                channels.append(resize_binary(image, size, mode))
             last_us = self.accumulator.last_event_us
             window_start_us = (
                 self._trigger_us
@@ -118,11 +130,7 @@ class BehiPipeline:
                     t_us=end_us - 1 if last_us is None else last_us,
                     elapsed_s=(end_us - window_start_us) / 1e6,
                     n_events=self.accumulator.n_events,
-                    image=resize_binary(
-                        image[self._rows, self._cols],
-                        self.settings.input_size_px,
-                        self.settings.resize,
-                    ),
+                    images=np.stack(channels),
                 )
             )
             self._next_index += 1

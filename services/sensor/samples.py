@@ -62,9 +62,9 @@ def shot_inputs(
     elapsed_s = np.array([f.elapsed_s for f in frames], dtype=np.float64)
     if representation in ("behi", "behi_sliding"):
         inputs: npt.NDArray[np.generic] = (
-            np.stack([f.image for f in frames])[:, None]
+            np.stack([f.images for f in frames])
             if frames
-            else np.zeros((0, 1, size_px, size_px), np.uint8)
+            else np.zeros((0, settings.channels, size_px, size_px), np.uint8)
         )
         return inputs, t_us, elapsed_s
     if representation == "volume":
@@ -112,6 +112,11 @@ def build_sampleset(
     rig = config if config is not None else data.rig
     size = size_px if size_px is not None else rig.behi.input_size_px
     indices = list(range(len(data))) if shots is None else shots
+    # Inputs go straight into one array sized for `count` per shot: np.empty leaves the pages
+    # no shot fills untouched, so the peak is the inputs once (an event volume set is
+    # gigabytes), not the per-shot pieces plus their concatenation.
+    inputs_all: npt.NDArray[np.generic] | None = None
+    filled = 0
     parts: list[tuple[npt.NDArray[np.generic], ...]] = []
     impact_x, impact_t, speeds = [], [], []
     for k, index in enumerate(
@@ -121,20 +126,26 @@ def build_sampleset(
         inputs, t_us, elapsed_s = shot_inputs(
             record, config=rig, representation=representation, size_px=size, count=count
         )
+        if inputs_all is None:
+            inputs_all = np.empty((len(indices) * count, *inputs.shape[1:]), inputs.dtype)
+        inputs_all[filled : filled + inputs.shape[0]] = inputs
+        filled += inputs.shape[0]
         x_m, ttc_s = labels_at(record, t_us)
         t_s = (t_us - record.trigger_us).astype(np.float64) * 1e-6
-        parts.append((inputs, t_s, elapsed_s, x_m, ttc_s, np.full(t_us.shape, k, np.int32)))
+        parts.append((t_s, elapsed_s, x_m, ttc_s, np.full(t_us.shape, k, np.int32)))
         impact_x.append(record.impact_x_m)
         impact_t.append((record.impact_t_us - record.trigger_us) * 1e-6)
         speeds.append(float("nan") if record.truth is None else record.truth.speed_mps)
-    columns = list(zip(*parts, strict=True)) if parts else [[] for _ in range(6)]
+    columns = list(zip(*parts, strict=True)) if parts else [[] for _ in range(5)]
     return SampleSet(
-        inputs=np.concatenate(columns[0]),
-        t_s=np.concatenate(columns[1]),
-        elapsed_s=np.concatenate(columns[2]),
-        x_m=np.concatenate(columns[3]),
-        ttc_s=np.concatenate(columns[4]),
-        shot=np.concatenate(columns[5]),
+        inputs=inputs_all[:filled]
+        if inputs_all is not None
+        else np.zeros((0, 1, size, size), np.uint8),
+        t_s=np.concatenate(columns[0]),
+        elapsed_s=np.concatenate(columns[1]),
+        x_m=np.concatenate(columns[2]),
+        ttc_s=np.concatenate(columns[3]),
+        shot=np.concatenate(columns[4]),
         impact_x_m=np.asarray(impact_x, dtype=np.float64),
         impact_t_s=np.asarray(impact_t, dtype=np.float64),
         speed_mps=np.asarray(speeds, dtype=np.float64),

@@ -149,10 +149,12 @@ class VizSink:
 
     def on_behi(self, behi: Behi) -> None:
         rr = self.rr
-        image = behi.image()
+        images = behi.images()
         with self._lock:
             self._time(behi.shot_id, behi.end_us, behi.stamps.behi_ns)
-            rr.log("camera/behi", rr.Image(image * 255), recording=self.rec)
+            rr.log("camera/behi", rr.Image(images[0] * 255), recording=self.rec)
+            if behi.channels > 1:  # behi.full_view: the whole sensor
+                rr.log("camera/behi_full_view", rr.Image(images[1] * 255), recording=self.rec)
             if behi.stamps.event_ns:
                 rr.log(
                     "latency/event_to_behi",

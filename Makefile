@@ -41,7 +41,8 @@ model-data: setup
 	$(EVC) dataset generate $(MODEL_DATA)/val --shots 60 --seed 2000 --force
 	$(EVC) dataset generate $(MODEL_DATA)/test --shots 60 --seed 3000 --force
 	for split in train val test; do \
-		$(EVC) dataset samples $(MODEL_DATA)/$$split $(MODEL_DATA)/$$split.npz || exit 1; done
+		$(EVC) dataset samples $(MODEL_DATA)/$$split $(MODEL_DATA)/$$split.npz --count 60 \
+			|| exit 1; done
 
 model: model-data
 	mkdir -p models

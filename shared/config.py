@@ -168,7 +168,9 @@ class BehiSettings(Settings):
     # where the ball flies during the first ~200 ms with the default camera.
     crop_px: tuple[int, int, int, int] = (192, 64, 256, 192)
     # Ours: a second channel, the same BEHI over the whole sensor at input_size_px, so the
-    # network still sees the ball once it has flown out of crop_px (after ~200 ms).
+    # network still sees the ball once it has flown out of crop_px (after ~200 ms; half the
+    # shots by 250 ms). Measured at 500 training shots it lost more early precision than it
+    # won late (docs/perception.md), so it is off.
     full_view: bool = False
 
     @property

@@ -72,7 +72,9 @@ def test_eval_command_writes_the_report(
         "## Motion model",
         "## Trigger modes",
         "19.000 +- 14.878",
-        "confidence",
+        "| confidence |",
+        "| deadline |",
+        "impact_window = 0",
     ):
         assert section in report
     assert (tmp_path / "report-1-behi-predictions.png").stat().st_size > 10_000

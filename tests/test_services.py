@@ -11,7 +11,7 @@ import pytest
 
 from evcatcher.cli import main as cli_main
 from evcatcher.launch import Host
-from shared.config import RigConfig, load_config
+from shared.config import BehiSettings, RigConfig, load_config
 from shared.keys import Keys
 from shared.messages import (
     Behi,
@@ -248,7 +248,7 @@ def test_full_view_behis_reach_a_two_channel_model_and_a_one_channel_one_is_refu
     from services.infer.runtime import load_predictor
 
     predictor = load_predictor(model, "onnx", threads=1)
-    channels = RigConfig().behi.channels
+    channels = BehiSettings().channels
     with pytest.raises(InputMismatchError, match="2x32x32"):
         predictor.check("behi", channels, TINY_SIZE_PX)
 

@@ -13,13 +13,17 @@ import numpy as np
 
 from services.infer.export import export_onnx
 from services.infer.train import train
-from shared.config import ModelSettings, TrainSettings
+from shared.config import BehiSettings, ModelSettings, TrainSettings
 from shared.sampleset import SampleSet
 
 
-def smoke_model(folder: Path, *, size_px: int, behis_per_shot: int = 12, channels: int = 1) -> Path:
-    """Train and export a light BEHI model for (channels, size_px, size_px) inputs (2 with
-    behi.full_view); the .onnx path."""
+def smoke_model(
+    folder: Path, *, size_px: int, behis_per_shot: int = 12, channels: int | None = None
+) -> Path:
+    """Train and export a light BEHI model for (channels, size_px, size_px) inputs (by
+    default the default rig's: 2 with behi.full_view); the .onnx path."""
+    if channels is None:
+        channels = BehiSettings().channels
     rng = np.random.default_rng(0)
     shots = 2
     t_s = np.tile(np.arange(1, behis_per_shot + 1) * 0.01, shots)

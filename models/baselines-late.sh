@@ -1,9 +1,9 @@
 #!/bin/bash
 # The representation baselines for the late trigger modes (docs/results.md, "Baselines, every
-# BEHI of the flight"): BEHI (crop + full view, the shipped model's input), event volume and
-# grayscale, ball only; SHOTS training shots (default 200), up to 60 inputs per shot (the whole
-# flight, as the deadline and network-TTC modes use it), 10 epochs, the best validation epoch;
-# 40 validation and 60 test shots. About 45 minutes on 2 CPU cores; the volume sample set of
+# BEHI of the flight"): BEHI (the shipped model's input), event volume and grayscale, ball
+# only; SHOTS training shots (default 200), up to 60 inputs per shot (the whole flight, as the
+# deadline and network-TTC modes use it), 10 epochs, the best validation epoch; 40
+# validation and 60 test shots. About 45 minutes on 2 CPU cores; the volume sample set of
 # 200 shots takes ~6 GB of memory.
 #   bash models/baselines-late.sh [OUT]        (default runs/baselines-late)
 set -eu
@@ -18,7 +18,7 @@ for split in train:$SHOTS:5000 val:40:2000 test:60:3000; do
   [ -f "$B/$name/manifest.json" ] || $E dataset generate "$B/$name" --shots "$shots" --seed "$seed" --frames --force
 done
 for name in train val test; do
-  [ -f "$B/${name}_behi.npz" ] || $E dataset samples "$B/$name" "$B/${name}_behi.npz" --count 60 --set behi.full_view=true
+  [ -f "$B/${name}_behi.npz" ] || $E dataset samples "$B/$name" "$B/${name}_behi.npz" --count 60
   for r in frames volume; do
     [ -f "$B/${name}_$r.npz" ] || $E dataset samples "$B/$name" "$B/${name}_$r.npz" --representation $r --count 60
   done

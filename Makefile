@@ -40,9 +40,10 @@ model-data: setup
 	$(EVC) dataset generate $(MODEL_DATA)/train --shots 2400 --seed 1000 --force
 	$(EVC) dataset generate $(MODEL_DATA)/val --shots 60 --seed 2000 --force
 	$(EVC) dataset generate $(MODEL_DATA)/test --shots 60 --seed 3000 --force
-	for split in train val test; do \
-		$(EVC) dataset samples $(MODEL_DATA)/$$split $(MODEL_DATA)/$$split.npz --count 60 \
-			|| exit 1; done
+	for split in train val; do \
+		$(EVC) dataset samples $(MODEL_DATA)/$$split $(MODEL_DATA)/$$split.npz || exit 1; done
+	# The test set holds the whole flight (up to 60 BEHIs), so every streaming mode can commit.
+	$(EVC) dataset samples $(MODEL_DATA)/test $(MODEL_DATA)/test.npz --count 60
 
 model: model-data
 	mkdir -p models

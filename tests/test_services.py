@@ -91,17 +91,10 @@ def _predictions(trigger_us: int, *, n: int, ttc0_s: float, sigma_m: float) -> l
     return out
 
 
-@pytest.mark.parametrize(
-    ("mode", "sigma_m", "expected_index"),
-    [
-        ("hardware", 0.01, 11),  # the 12th prediction
-        ("network_ttc", 0.01, 19),  # the first with ttc <= 210 ms: 0.41 - 0.20
-        ("confidence", 0.0001, 2),  # tight predictions commit at min_predictions (3)
-    ],
-)
-def test_each_trigger_mode_commits_once(
-    tmp_path: Path, mode: str, sigma_m: float, expected_index: int
-) -> None:
+def _the_one_command(
+    tmp_path: Path, mode: str, *, n: int, sigma_m: float
+) -> tuple[RailCommand, list[Prediction]]:
+    """Estimate + actuate in `mode`, one shot's predictions (impact at 0.41 s): its command."""
     port = free_port()
     overrides = local_overrides(port, ["estimate", "actuate"], **{"estimate.mode": f'"{mode}"'})
     with running(overrides, tmp_path=tmp_path) as host:
@@ -114,7 +107,7 @@ def test_each_trigger_mode_commits_once(
         start_pub.put(
             encode(ShotStart(shot_id=7, trigger_us=trigger_us, source="sim", wall_ns=now_ns()))
         )
-        predictions = _predictions(trigger_us, n=30, ttc0_s=0.41, sigma_m=sigma_m)
+        predictions = _predictions(trigger_us, n=n, ttc0_s=0.41, sigma_m=sigma_m)
         for prediction in predictions:
             # Paced as the BEHIs are (one per 10 ms after the trigger, which travels on its
             # own key and must arrive first); stop once the command is out.
@@ -124,10 +117,24 @@ def test_each_trigger_mode_commits_once(
         assert commands.wait(bool, 2.0), "no command"
         time.sleep(0.2)  # any second command would arrive in this window
         assert len(commands.items) == 1
-        command = commands.items[0]
-        assert command.issued_us == predictions[expected_index].t_us
-        # The line x = 0.5 t, extrapolated to t = 0.41 s.
-        assert command.target_x_m == pytest.approx(0.205, abs=1e-6)
+        return commands.items[0], predictions
+
+
+@pytest.mark.parametrize(
+    ("mode", "sigma_m", "expected_index"),
+    [
+        ("hardware", 0.01, 11),  # the 12th prediction
+        ("network_ttc", 0.01, 19),  # the first with ttc <= 210 ms: 0.41 - 0.20
+        ("confidence", 0.0001, 2),  # tight predictions commit at min_predictions (3)
+    ],
+)
+def test_each_trigger_mode_commits_once(
+    tmp_path: Path, mode: str, sigma_m: float, expected_index: int
+) -> None:
+    command, predictions = _the_one_command(tmp_path, mode, n=30, sigma_m=sigma_m)
+    assert command.issued_us == predictions[expected_index].t_us
+    # The line x = 0.5 t, extrapolated to t = 0.41 s.
+    assert command.target_x_m == pytest.approx(0.205, abs=1e-6)
 
 
 def test_malformed_payloads_are_counted_and_service_keeps_serving(tmp_path: Path) -> None:
@@ -188,35 +195,17 @@ def test_deadline_mode_commits_at_the_rails_deadline_over_the_wire(tmp_path: Pat
     from services.actuate.records import PositionRecords
     from services.estimate.policy import rail_move_time
 
-    port = free_port()
-    overrides = local_overrides(port, ["estimate", "actuate"], **{"estimate.mode": '"deadline"'})
     config = RigConfig()
     # The line x = 0.5 t to t = 0.41 s: the rail's move to 0.205 m, from actuate's own table.
     deadline_s = 0.41 - rail_move_time(PositionRecords(config.rail).table())(0.205)
     deadline_s -= config.estimate.margin_s
-    with running(overrides, tmp_path=tmp_path) as host:
-        assert host.router is not None
-        keys = Keys("sim")
-        commands = Collector(host.router, keys.rail_command, RailCommand)
-        start_pub = host.router.declare_publisher(keys.shot_start)
-        pred_pub = host.router.declare_publisher(keys.prediction)
-        trigger_us = now_ns() // 1000
-        start_pub.put(
-            encode(ShotStart(shot_id=7, trigger_us=trigger_us, source="sim", wall_ns=now_ns()))
-        )
-        # Tight enough for the confidence mode to commit at the third; deadline waits.
-        for prediction in _predictions(trigger_us, n=40, ttc0_s=0.41, sigma_m=0.0001):
-            if commands.wait(bool, 0.01):
-                break
-            pred_pub.put(encode(prediction))
-        assert commands.wait(bool, 2.0), "no command"
-        time.sleep(0.2)
-        assert len(commands.items) == 1
-        command = commands.items[0]
-        issued_s = (command.issued_us - trigger_us) / 1e6
-        # Committed on the first prediction or 5 ms tick at or after the deadline.
-        assert deadline_s <= issued_s < deadline_s + 0.012, (issued_s, deadline_s)
-        assert command.target_x_m == pytest.approx(0.205, abs=1e-6)
+    # Tight enough for the confidence mode to commit at the third; deadline waits.
+    command, predictions = _the_one_command(tmp_path, "deadline", n=40, sigma_m=0.0001)
+    trigger_us = predictions[0].t_us - 10_000
+    issued_s = (command.issued_us - trigger_us) / 1e6
+    # Committed on the first prediction or 5 ms tick at or after the deadline.
+    assert deadline_s <= issued_s < deadline_s + 0.012, (issued_s, deadline_s)
+    assert command.target_x_m == pytest.approx(0.205, abs=1e-6)
 
 
 def test_full_view_behis_reach_a_two_channel_model_and_a_one_channel_one_is_refused(

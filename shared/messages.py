@@ -89,11 +89,6 @@ class Behi(Message):
         bits = np.unpackbits(np.frombuffer(self.bits, dtype=np.uint8), count=count)
         return bits.reshape(self.channels, self.height_px, self.width_px)
 
-    def image(self) -> npt.NDArray[np.uint8]:
-        """The (height_px, width_px) uint8 0/1 image of channel 0 (the crop)."""
-        image: npt.NDArray[np.uint8] = self.images()[0]
-        return image
-
 
 class Prediction(Message):
     """The network's output for one BEHI."""

@@ -85,7 +85,7 @@ def test_full_view_adds_the_whole_sensor_as_a_second_channel_on_the_wire() -> No
     assert (message.channels, message.width_px, message.height_px) == (2, 16, 16)
     assert len(message.bits) == 2 * 16 * 16 // 8
     np.testing.assert_array_equal(message.images(), frame.images)
-    np.testing.assert_array_equal(message.image(), crop)
+    np.testing.assert_array_equal(message.images()[0], crop)
     with pytest.raises(ValidationError, match="a 1x16x16 BEHI needs 32"):
         Behi.model_validate(message.model_dump() | {"channels": 1})
 

@@ -55,8 +55,11 @@ from services.estimate.wls import (
     ImpactEstimate,
     OnlineImpactEstimator,
 )
-from shared.config import ConfigError, EstimateSettings, RailSettings, RigConfig
+from shared.config import ConfigError, EstimateSettings, RailSettings, RigConfig, TriggerMode
 from shared.messages import RailTable
+
+# The modes that commit by the rail's deadline, so need its move times (`rail_move_s`).
+RAIL_DEADLINE_MODES: tuple[TriggerMode, ...] = ("confidence", "deadline")
 
 ShotState = Literal["idle", "open", "committed"]
 Reason = Literal["count", "ttc", "confident", "deadline"]
@@ -438,6 +441,7 @@ def make_policy(
         return HardwarePolicy(settings, behi_count=config.behi.count, reach=reach, warp=warp)
     if settings.mode == "network_ttc":
         return NetworkTtcPolicy(settings, reach=reach, warp=warp)
+    assert settings.mode in RAIL_DEADLINE_MODES
     if rail_move_s is None:
         raise TypeError(f"estimate.mode {settings.mode!r} needs the rail's move time (rail_move_s)")
     return ConfidencePolicy(

@@ -2,9 +2,9 @@
 
 It feeds every prediction of the open shot to the configured trigger policy
 (`estimate.mode`), publishes the running estimate for the dashboard, and when the policy
-commits, publishes the committed estimate and the rail command. In the confidence and
-deadline modes it asks the actuate service for its position records and move times first, so the deadline is
-the real rail's.
+commits, publishes the committed estimate and the rail command. In the modes that commit
+by the rail's deadline (confidence, deadline) it asks the actuate service for its position
+records and move times first, so the deadline is the real rail's.
 
 It is also the commander the actuator's watchdog listens for: a Heartbeat every
 `estimate.heartbeat_period_s`, from the moment it serves (so before any command it sends).
@@ -22,6 +22,7 @@ import time
 import numpy as np
 
 from services.estimate.policy import (
+    RAIL_DEADLINE_MODES,
     Decision,
     Prediction,
     TriggerPolicy,
@@ -245,7 +246,7 @@ def main(argv: list[str] | None = None) -> int:
     args, config = service_arguments("estimate", argv)
     runtime = ServiceRuntime(config, service="estimate", host=args.host)
     table = None
-    if config.estimate.mode in ("confidence", "deadline"):
+    if config.estimate.mode in RAIL_DEADLINE_MODES:
         table = fetch_rail_table(runtime, timeout_s=30.0)
     service = EstimateService(runtime, rail_table=table)
     runtime.serve(tick=service.tick, tick_s=0.005)

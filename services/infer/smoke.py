@@ -21,7 +21,7 @@ def smoke_model(
     folder: Path, *, size_px: int, behis_per_shot: int = 12, channels: int | None = None
 ) -> Path:
     """Train and export a light BEHI model for (channels, size_px, size_px) inputs (by
-    default the default rig's: 2 with behi.full_view); the .onnx path."""
+    default as many channels as the default rig's BEHIs have); the .onnx path."""
     if channels is None:
         channels = BehiSettings().channels
     rng = np.random.default_rng(0)

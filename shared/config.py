@@ -172,11 +172,24 @@ class BehiSettings(Settings):
     # shots by 250 ms). Measured at 500 training shots it lost more early precision than it
     # won late (docs/perception.md), so it is off.
     full_view: bool = False
+    # Ours: with recent_s > 0, one more channel over the crop, the pixels whose latest event
+    # lies in the last recent_s: where the ball is now, beside where it has been. A BEHI since
+    # the trigger holds no time; this channel dates the trail's end (docs/perception.md).
+    recent_s: float = Field(0.0, ge=0)
+
+    @property
+    def channel_names(self) -> tuple[str, ...]:
+        """The channels of a BEHI as the network takes it, in order (the first is the crop)."""
+        return (
+            ("crop",)
+            + (("full_view",) if self.full_view else ())
+            + (("recent",) if self.recent_s > 0 else ())
+        )
 
     @property
     def channels(self) -> int:
-        """Channels of a BEHI as the network takes it: the crop, and the full view if on."""
-        return 2 if self.full_view else 1
+        """How many channels a BEHI has: the crop, the full view and the recent crop if on."""
+        return len(self.channel_names)
 
     @model_validator(mode="after")
     def _crop(self) -> BehiSettings:

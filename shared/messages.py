@@ -53,8 +53,9 @@ class ShotStart(Message):
 class Behi(Message):
     """One Binary Event History Image, bit-packed (np.packbits, row-major, C*H*W bits).
 
-    `channels` is 1, or 2 with `behi.full_view`: channel 0 is the crop, channel 1 the whole
-    sensor, both at width_px x height_px.
+    `channels` is `BehiSettings.channels`, in the order of `BehiSettings.channel_names`:
+    channel 0 is the crop, then the whole sensor (`behi.full_view`), then the crop's recent
+    events (`behi.recent_s`), all at width_px x height_px.
     """
 
     schema_name = "behi"

@@ -458,13 +458,14 @@ def test_warm_up_compiles_every_layout_the_live_pipeline_uses() -> None:
         kernels.any_cells,
     ]
     before = [len(d.signatures) for d in dispatchers]
-    for window, full_view in (
-        ("since_trigger", False),
-        ("sliding", False),
-        ("since_trigger", True),
+    for window, full_view, recent_s in (
+        ("since_trigger", False, 0.0),
+        ("sliding", False, 0.0),
+        ("since_trigger", True, 0.0),
+        ("since_trigger", False, 0.03),
     ):
         pipeline = BehiPipeline(
-            BehiSettings(window=window, full_view=full_view),
+            BehiSettings(window=window, full_view=full_view, recent_s=recent_s),
             width_px=640,
             height_px=480,
             max_count=2,

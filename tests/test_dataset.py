@@ -254,6 +254,14 @@ def test_generate_is_reproducible_per_shot(
         assert abs(record.impact_x_m - float(record.truth.impact_m[0])) < 2e-3
         assert abs(record.impact_t_us - record.truth.impact_t_us) < 5_000
         assert record.t_launch_us < record.trigger_us < record.impact_t_us
+    # Two processes make the same dataset, in the same order.
+    assert _generate(tmp_path / "jobs", 3, "--jobs", "2") == 0
+    parallel = open_dataset(tmp_path / "jobs")
+    assert parallel.summaries == three.summaries
+    for i in range(3):
+        assert records_equal(parallel.shot(i), three.shot(i))
+    assert _generate(tmp_path / "none", 1, "--jobs", "0") == 2
+    assert "--jobs must be at least 1, got 0" in capsys.readouterr().err
     # Without --force an existing dataset is left alone.
     assert _generate(tmp_path / "two", 1) == 2
     assert "pass --force" in capsys.readouterr().err

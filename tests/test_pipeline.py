@@ -90,6 +90,37 @@ def test_full_view_adds_the_whole_sensor_as_a_second_channel_on_the_wire() -> No
         Behi.model_validate(message.model_dump() | {"channels": 1})
 
 
+def test_recent_channel_holds_the_crops_latest_events_only() -> None:
+    settings = _settings(crop_px=(32, 16, 32, 32), full_view=True, recent_s=0.004)
+    assert settings.channel_names == ("crop", "full_view", "recent")
+    pipeline = BehiPipeline(settings, width_px=64, height_px=48, max_count=2)
+    pipeline.trigger(0, 0)
+    # In the crop: an old event (2 ms) and a recent one (8 ms, within 4 ms of the 10 ms end);
+    # outside it, a recent one. The same pixel fires again at 17 ms, late in the second window.
+    pipeline.feed(make_events([2_000, 8_000, 9_000, 17_000], [34, 60, 1, 34], [18, 44, 1, 18], 1))
+    first, second = pipeline.advance(20_000)
+    assert first.images.shape == (3, 16, 16)
+    crop, full, recent = first.images
+    assert crop.sum() == 2
+    assert full.sum() == 3
+    assert recent.sum() == 1
+    assert recent[(44 - 16) // 2, (60 - 32) // 2] == 1
+    # 10-20 ms: only the pixel that fired again is recent; the since-trigger crop keeps both.
+    assert second.images[0].sum() == 2
+    assert second.images[2].sum() == 1
+    assert second.images[2][(18 - 16) // 2, (34 - 32) // 2] == 1
+    message = first.message(Stamps())
+    assert message.channels == 3
+    np.testing.assert_array_equal(message.images(), first.images)
+    # A new shot forgets the recent events too.
+    pipeline.trigger(1, 100_000)
+    (empty,) = pipeline.advance(110_000)
+    assert empty.images.sum() == 0
+    assert _settings().channel_names == ("crop",)
+    with pytest.raises(ValidationError, match="recent_s"):
+        _settings(recent_s=-0.01)
+
+
 def test_bad_crop_and_grey_resize_are_refused() -> None:
     with pytest.raises(BehiError, match="outside the 64x48 sensor"):
         BehiPipeline(_settings(crop_px=(40, 0, 32, 48)), width_px=64, height_px=48, max_count=1)

@@ -35,6 +35,12 @@ def register(parser: argparse.ArgumentParser) -> None:
         help="the scene behind the ball (events.scene; default: the configuration's)",
     )
     generate.add_argument("--force", action="store_true", help="overwrite OUT if it is not empty")
+    generate.add_argument(
+        "--jobs",
+        type=int,
+        default=1,
+        help="processes simulating shots (default 1); the dataset is the same for any number",
+    )
     add_config_options(generate)
     generate.set_defaults(run=_generate)
 
@@ -115,6 +121,8 @@ def _generate(args: argparse.Namespace) -> int:
         raise UsageError(f"--shots must be at least 1, got {args.shots}")
     if args.seed < 0:
         raise UsageError(f"--seed must be zero or positive, got {args.seed}")
+    if args.jobs < 1:
+        raise UsageError(f"--jobs must be at least 1, got {args.jobs}")
     if args.frames:
         args.overrides.append("frames.enabled=true")
     if args.scene is not None:
@@ -123,7 +131,13 @@ def _generate(args: argparse.Namespace) -> int:
     from services.sensor.dataset.generate import generate_dataset
 
     summary = generate_dataset(
-        args.out, rig=config, shots=args.shots, seed=args.seed, force=args.force, progress=True
+        args.out,
+        rig=config,
+        shots=args.shots,
+        seed=args.seed,
+        force=args.force,
+        progress=True,
+        jobs=args.jobs,
     )
     print(summary.describe())
     return 0

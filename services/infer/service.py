@@ -29,7 +29,15 @@ MAX_QUEUED = 64
 
 
 # The [behi] settings that change what a BEHI looks like to the network.
-_BEHI_CONTRACT = ("window", "input_size_px", "resize", "crop_px", "period_s", "full_view")
+_BEHI_CONTRACT = (
+    "window",
+    "input_size_px",
+    "resize",
+    "crop_px",
+    "period_s",
+    "full_view",
+    "recent_s",
+)
 
 
 def check_behi_settings(predictor: Predictor, settings: BehiSettings, *, model_path: str) -> None:

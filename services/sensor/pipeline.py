@@ -79,6 +79,12 @@ class BehiPipeline:
         self.accumulator = BehiAccumulator.from_settings(
             settings, width_px=width_px, height_px=height_px
         )
+        # behi.recent_s: the latest events of every pixel, for the channel of where the ball is.
+        self.recent: BehiAccumulator | None = None
+        if settings.recent_s > 0:
+            self.recent = BehiAccumulator(
+                width_px, height_px, window="sliding", window_us=round(settings.recent_s * 1e6)
+            )
         self.shot_id = -1
         self._trigger_us = 0
         self._next_index = 0
@@ -94,11 +100,15 @@ class BehiPipeline:
         self._trigger_us = int(trigger_us)
         self._next_index = 0
         self.accumulator.reset(self._trigger_us)
+        if self.recent is not None:
+            self.recent.reset(self._trigger_us)
 
     def feed(self, events: Events) -> None:
         """Add events (shape (n,), EVENT_DTYPE, time sorted, after the previous batch)."""
         if self.shot_id >= 0 and events.size:
             self.accumulator.add(events)
+            if self.recent is not None:
+                self.recent.add(events)
 
     def next_end_us(self) -> int | None:
         """When the next window closes, or None when no shot is open."""
@@ -115,6 +125,9 @@ class BehiPipeline:
             channels = [resize_binary(image[self._rows, self._cols], size, mode)]
             if self.settings.full_view:
                 channels.append(resize_binary(image, size, mode))
+            if self.recent is not None:
+                recent = self.recent.image(end_us, copy=False)
+                channels.append(resize_binary(recent[self._rows, self._cols], size, mode))
             last_us = self.accumulator.last_event_us
             window_start_us = (
                 self._trigger_us

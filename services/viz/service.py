@@ -153,8 +153,11 @@ class VizSink:
         with self._lock:
             self._time(behi.shot_id, behi.end_us, behi.stamps.behi_ns)
             rr.log("camera/behi", rr.Image(images[0] * 255), recording=self.rec)
-            if behi.channels > 1:  # behi.full_view: the whole sensor
-                rr.log("camera/behi_full_view", rr.Image(images[1] * 255), recording=self.rec)
+            names = self.runtime.config.behi.channel_names
+            if len(names) != behi.channels:  # another rig's BEHIs: number the channels
+                names = tuple(str(i) for i in range(behi.channels))
+            for name, image in zip(names[1:], images[1:], strict=True):
+                rr.log(f"camera/behi_{name}", rr.Image(image * 255), recording=self.rec)
             if behi.stamps.event_ns:
                 rr.log(
                     "latency/event_to_behi",

@@ -16,9 +16,13 @@ but regenerated (shots are cheap next to the bookkeeping a resume would need to 
 
 from __future__ import annotations
 
+import multiprocessing
 import sys
 import time
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -158,6 +162,27 @@ def simulate_shot(rig: RigConfig, camera: Camera, *, seed: int, index: int) -> S
     )
 
 
+def _simulate_index(rig: RigConfig, camera: Camera, seed: int, index: int) -> ShotRecord:
+    return simulate_shot(rig, camera, seed=seed, index=index)
+
+
+def _simulated(
+    rig: RigConfig, camera: Camera, *, seed: int, shots: int, jobs: int
+) -> Iterator[ShotRecord]:
+    """Shots 0 .. shots - 1 in order, simulated by `jobs` processes.
+
+    Each shot depends on (seed, index) alone, so the records are the same whatever `jobs`.
+    Workers are spawned, not forked: the parent may hold threads (numba, torch, zenoh).
+    """
+    if jobs == 1:
+        for index in range(shots):
+            yield simulate_shot(rig, camera, seed=seed, index=index)
+        return
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
+        yield from pool.map(partial(_simulate_index, rig, camera, seed), range(shots))
+
+
 def generate_dataset(
     out: Path | str,
     *,
@@ -166,15 +191,20 @@ def generate_dataset(
     seed: int,
     force: bool = False,
     progress: bool = True,
+    jobs: int = 1,
 ) -> GenerateSummary:
     """Simulate `shots` shots into a new dataset at `out` (see the module docstring).
 
-    The manifest is written after the last shot; an interrupted run leaves none.
+    `jobs` processes simulate the shots (the dataset is the same for any number); one
+    process writes them in order. The manifest is written after the last shot; an
+    interrupted run leaves none.
     """
     if shots < 1:
         raise DatasetError(f"shots must be at least 1, got {shots}")
     if seed < 0:
         raise DatasetError(f"seed must be zero or positive, got {seed}")
+    if jobs < 1:
+        raise DatasetError(f"jobs must be at least 1, got {jobs}")
     started = time.perf_counter()
     camera = Camera.from_settings(rig.camera, rig_seed=rig.seed)
     writer = DatasetWriter(
@@ -187,10 +217,11 @@ def generate_dataset(
     )
     events: list[int] = []
     speeds: list[float] = []
-    for index in tqdm(
-        range(shots), desc="shots", unit="shot", file=sys.stderr, disable=not progress
+    simulated = _simulated(rig, camera, seed=seed, shots=shots, jobs=jobs)
+    for shot in tqdm(
+        simulated, total=shots, desc="shots", unit="shot", file=sys.stderr, disable=not progress
     ):
-        record = writer.add(simulate_shot(rig, camera, seed=seed, index=index))
+        record = writer.add(shot)
         events.append(int(record.events.shape[0]))
         speeds.append(record.truth.speed_mps if record.truth is not None else float("nan"))
     writer.close()

@@ -32,12 +32,14 @@ bench: setup
 # The shipped model (models/behi.*): data, sample sets, training, export. See models/README.md.
 MODEL_DATA := runs/model
 EVC := $(VENV)/bin/evcatcher
-MODEL_TRAIN_FLAGS := --epochs 10 --lr 3e-4 --batch 32 --seed 0 --threads 2 --variant light \
+NET_FLAGS := --lr 3e-4 --batch 32 --seed 0 --variant light \
 	--elapsed-input --coord-channels --ttc-from-impact --no-progress
+# Five epochs on one thread; the fifth had the lowest validation impact error (models/README.md).
+MODEL_TRAIN_FLAGS := --epochs 5 --threads 1 $(NET_FLAGS)
 
 .PHONY: model model-data
 model-data: setup
-	$(EVC) dataset generate $(MODEL_DATA)/train --shots 2400 --seed 1000 --force
+	$(EVC) dataset generate $(MODEL_DATA)/train --shots 4800 --seed 1000 --force --jobs 2
 	$(EVC) dataset generate $(MODEL_DATA)/val --shots 60 --seed 2000 --force
 	$(EVC) dataset generate $(MODEL_DATA)/test --shots 60 --seed 3000 --force
 	for split in train val; do \
@@ -52,16 +54,17 @@ model: model-data
 	$(EVC) export models/behi.pt models/behi.onnx
 	$(EVC) eval --model models/behi.pt --samples $(MODEL_DATA)/test.npz --out models/behi-eval.md
 
-# The model for shots up to 20 m/s (models/behi-fast.*): the same flags on 800 shots at 7-20 m/s; the
-# best validation epoch is shipped.
+# The model for shots up to 20 m/s (models/behi-fast.*): 800 shots at 7-20 m/s, one-channel BEHIs
+# (behi.recent_s = 0, so serve it with that setting), 10 epochs; the best validation epoch is shipped.
 FAST_DATA := runs/fast
+FAST_SET := --set launcher.speed_max_mps=20 --set behi.recent_s=0
 .PHONY: model-fast
 model-fast: setup
-	$(EVC) dataset generate $(FAST_DATA)/train --shots 800 --seed 1000 --force --set launcher.speed_max_mps=20
-	$(EVC) dataset generate $(FAST_DATA)/val --shots 60 --seed 2000 --force --set launcher.speed_max_mps=20
+	$(EVC) dataset generate $(FAST_DATA)/train --shots 800 --seed 1000 --force $(FAST_SET)
+	$(EVC) dataset generate $(FAST_DATA)/val --shots 60 --seed 2000 --force $(FAST_SET)
 	for split in train val; do \
-		$(EVC) dataset samples $(FAST_DATA)/$$split $(FAST_DATA)/$$split.npz || exit 1; done
+		$(EVC) dataset samples $(FAST_DATA)/$$split $(FAST_DATA)/$$split.npz $(FAST_SET) || exit 1; done
 	$(EVC) train --samples $(FAST_DATA)/train.npz --val $(FAST_DATA)/val.npz \
-		--out $(FAST_DATA)/behi-fast.pt $(MODEL_TRAIN_FLAGS) | tee models/behi-fast-train.log
+		--out $(FAST_DATA)/behi-fast.pt --epochs 10 --threads 2 $(NET_FLAGS) | tee models/behi-fast-train.log
 	cp $(FAST_DATA)/behi-fast.best.pt models/behi-fast.pt
 	$(EVC) export models/behi-fast.pt models/behi-fast.onnx

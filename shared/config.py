@@ -174,8 +174,9 @@ class BehiSettings(Settings):
     full_view: bool = False
     # Ours: with recent_s > 0, one more channel over the crop, the pixels whose latest event
     # lies in the last recent_s: where the ball is now, beside where it has been. A BEHI since
-    # the trigger holds no time; this channel dates the trail's end (docs/perception.md).
-    recent_s: float = Field(0.0, ge=0)
+    # the trigger holds no time; this channel dates the trail's end. The shipped model takes
+    # it (0.02 s; measured in docs/perception.md); 0 turns it off (a one-channel model).
+    recent_s: float = Field(0.02, ge=0)
 
     @property
     def channel_names(self) -> tuple[str, ...]:

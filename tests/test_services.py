@@ -217,6 +217,7 @@ def test_full_view_behis_reach_a_two_channel_model_and_a_one_channel_one_is_refu
     port = free_port()
     settings = {
         "behi.full_view": "true",
+        "behi.recent_s": "0",  # two channels: the crop and the whole sensor
         "behi.input_size_px": str(TINY_SIZE_PX),
         "infer.model_path": f'"{model}"',
     }
@@ -231,13 +232,13 @@ def test_full_view_behis_reach_a_two_channel_model_and_a_one_channel_one_is_refu
         images = behis.items[-1].images()
         assert images.shape == (2, TINY_SIZE_PX, TINY_SIZE_PX)
         assert images[1].sum() > 0  # the whole sensor holds the ball's trail too
-    # A rig without full_view sends one channel: infer refuses the model at start-up, with
+    # A rig without full_view (or recent_s) sends one channel: infer refuses the model at start-up, with
     # the check it makes there (config.behi.channels against the model's input).
     from services.infer.checkpoint import InputMismatchError
     from services.infer.runtime import load_predictor
 
     predictor = load_predictor(model, "onnx", threads=1)
-    channels = BehiSettings().channels
+    channels = BehiSettings(recent_s=0).channels
     with pytest.raises(InputMismatchError, match="2x32x32"):
         predictor.check("behi", channels, TINY_SIZE_PX)
 

@@ -9,7 +9,7 @@ import pytest
 
 from evcatcher.cli import main as cli_main
 from evcatcher.evaluate import Predictions, evaluate
-from shared.config import load_config
+from shared.config import BehiSettings, load_config
 from shared.sampleset import SampleSet, save_sampleset
 
 
@@ -19,7 +19,7 @@ def _line_shots(n_shots: int = 3, n: int = 30) -> SampleSet:
     slope = np.array([0.5, -0.3, 0.1])[shot]
     impact_t = np.array([0.35, 0.40, 0.45])
     return SampleSet(
-        inputs=np.zeros((t.size, 1, 32, 32), np.uint8),
+        inputs=np.zeros((t.size, BehiSettings().channels, 32, 32), np.uint8),
         t_s=t,
         elapsed_s=t.copy(),
         x_m=slope * t,

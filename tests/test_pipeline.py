@@ -18,7 +18,7 @@ from shared.sampleset import load_sampleset
 
 
 def _settings(**changes: object) -> BehiSettings:
-    base = {"input_size_px": 16, "crop_px": (0, 0, 64, 48), "period_s": 0.01}
+    base = {"input_size_px": 16, "crop_px": (0, 0, 64, 48), "period_s": 0.01, "recent_s": 0.0}
     base.update(changes)
     return BehiSettings.model_validate(base)
 
@@ -134,7 +134,8 @@ def test_samples_and_sim_commands(tmp_path: Path, capsys: pytest.CaptureFixture[
     out = tmp_path / "s.npz"
     assert cli_main(["dataset", "samples", str(data), str(out), "--count", "5"]) == 0
     samples = load_sampleset(out)
-    assert samples.inputs.shape == (10, 1, 128, 128)
+    assert samples.inputs.shape == (10, BehiSettings().channels, 128, 128)
+    assert BehiSettings().channels == 2  # the crop since the trigger and its recent events
     np.testing.assert_allclose(samples.elapsed_s[:5], [0.01, 0.02, 0.03, 0.04, 0.05])
     # TTC falls 10 ms per BEHI; labels are finite and the ball is on the image.
     assert np.allclose(np.diff(samples.ttc_s[:5]), -(np.diff(samples.t_s[:5])), atol=1e-9)

@@ -267,25 +267,31 @@ class BehiAccumulator:
             while self._applied_t_us and int(self._applied_t_us[0][-1]) < begin_us:
                 self._applied_t_us.pop(0)
 
-    def image(self, t_us: int, *, copy: bool = True) -> npt.NDArray[np.uint8]:
+    def image(
+        self, t_us: int, *, copy: bool = True, region: tuple[slice, slice] | None = None
+    ) -> npt.NDArray[np.uint8]:
         """The BEHI at t_us: (H, W) uint8, 1 where a pixel saw an event in the window.
 
         The window is [start, t_us) or, sliding, [t_us - window_us, t_us) (and not before the
-        start). Times must not decrease between calls; BehiError otherwise. With copy=False
-        the image may be a read-only view that later events change (read it at once).
+        start). `region` (rows, columns) returns only that part, and a sliding BEHI then
+        compares only its pixels' times. Times must not decrease between calls; BehiError
+        otherwise. With copy=False the image may be a read-only view that later events
+        change (read it at once).
         """
         t_us = int(t_us)
         self._advance(t_us)
+        rows, cols = region if region is not None else (slice(None), slice(None))
         if self._seen is not None:
-            seen = self._seen.reshape(self.height_px, self.width_px)
+            seen = self._seen.reshape(self.height_px, self.width_px)[rows, cols]
             if copy:
                 return seen.copy()
             seen.flags.writeable = False
             return seen
         assert self._latest_us is not None
         assert self.window_us is not None
-        recent = self._latest_us >= t_us - self.window_us
-        return recent.view(np.uint8).reshape(self.height_px, self.width_px)
+        latest = self._latest_us.reshape(self.height_px, self.width_px)[rows, cols]
+        recent: npt.NDArray[np.uint8] = (latest >= t_us - self.window_us).view(np.uint8)
+        return recent
 
     def _window_start_us(self) -> int:
         if self.window_us is None:

@@ -126,8 +126,8 @@ class BehiPipeline:
             if self.settings.full_view:
                 channels.append(resize_binary(image, size, mode))
             if self.recent is not None:
-                recent = self.recent.image(end_us, copy=False)
-                channels.append(resize_binary(recent[self._rows, self._cols], size, mode))
+                recent = self.recent.image(end_us, region=(self._rows, self._cols))
+                channels.append(resize_binary(recent, size, mode))
             last_us = self.accumulator.last_event_us
             window_start_us = (
                 self._trigger_us

@@ -134,6 +134,9 @@ class RailCommand(Message):
     issued_ns: int = Field(ge=0)  # wall clock, for the staleness check
     kind: Literal["catch", "hold", "centre"] = "catch"
     reason: str = Field(max_length=200)
+    # The estimated impact, in seconds after the decision: the carriage holds the target at
+    # least this long before its return delay starts (a slow ball arrives after the move ends).
+    hold_s: float = Field(0.0, ge=0, le=10)
     stamps: Stamps = Stamps()
 
 

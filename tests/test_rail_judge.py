@@ -83,6 +83,20 @@ def test_rail_returns_to_centre(records: PositionRecords) -> None:
     assert rail.busy_until_s == shot.done_t_s
 
 
+def test_rail_holds_the_target_until_the_ball_is_due(records: PositionRecords) -> None:
+    # A slow ball: the move ends long before the expected impact 0.55 s after the command.
+    rail = SimRail(RAIL, records)
+    shot = rail.command(records.index_for(-0.12), 1.0, hold_s=0.55)
+    assert shot.arrive_t_s < 1.3
+    assert shot.return_t_s == pytest.approx(1.55 + RAIL.return_delay_s)
+    pos = rail.position_at(np.array([shot.arrive_t_s + RAIL.return_delay_s + 0.01, 1.55]))
+    np.testing.assert_allclose(pos, -0.12, atol=1e-12)  # without hold_s it would be returning
+    # A hold shorter than the move changes nothing.
+    rail = SimRail(RAIL, records)
+    quick = rail.command(records.index_for(-0.12), 1.0, hold_s=0.01)
+    assert quick.return_t_s == pytest.approx(quick.arrive_t_s + RAIL.return_delay_s)
+
+
 def test_return_to_centre_on_command(records: PositionRecords) -> None:
     rail = SimRail(RAIL, records)
     shot = rail.command(records.index_for(0.1), 0.0)

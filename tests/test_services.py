@@ -206,6 +206,8 @@ def test_deadline_mode_commits_at_the_rails_deadline_over_the_wire(tmp_path: Pat
     # Committed on the first prediction or 5 ms tick at or after the deadline.
     assert deadline_s <= issued_s < deadline_s + 0.012, (issued_s, deadline_s)
     assert command.target_x_m == pytest.approx(0.205, abs=1e-6)
+    # The rail is told when the ball is due, so it holds the target until then.
+    assert command.hold_s == pytest.approx(0.41 - issued_s, abs=1e-6)
 
 
 def test_full_view_behis_reach_a_two_channel_model_and_a_one_channel_one_is_refused(

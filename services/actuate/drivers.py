@@ -22,8 +22,9 @@ class Rail(Protocol):
         """The position-record table the rail is commanded with."""
         ...
 
-    def command(self, index: int, t_s: float) -> object:
-        """Start the one-shot move to record `index` at t_s; RailBusyError while busy."""
+    def command(self, index: int, t_s: float, *, hold_s: float = 0.0) -> object:
+        """Start the one-shot move to record `index` at t_s, holding the target at least until
+        t_s + hold_s before the return delay; RailBusyError while busy."""
         ...
 
     def state_at(self, t_s: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:

@@ -10,7 +10,7 @@ its start input rises. A move is therefore:
 4. the bits are held until MC is back, then cleared.
 
 After a shot the driver sends the centre record `rail.return_delay_s` after the planned
-arrival, as the simulated rail returns, and takes no new shot until MC says it is back.
+arrival or the expected impact (`hold_s`), whichever is later, as the simulated rail returns, and takes no new shot until MC says it is back.
 Wiring and what was (and was not) confirmed about the CMMP-AS inputs: docs/wiring.md.
 Requesting, reading and writing the lines: services/actuate/festo_lines.py.
 
@@ -322,7 +322,7 @@ class FestoRail:
                 f"complete; {what} refused"
             )
 
-    def command(self, index: int, t_s: float) -> RailShot:
+    def command(self, index: int, t_s: float, *, hold_s: float = 0.0) -> RailShot:
         """Send record `index` at rig time t_s: bits, settle, strobe; the move is followed
         in the background (MC, then the return to the centre).
 
@@ -352,7 +352,7 @@ class FestoRail:
                 raise RailBusyError(f"rail halted while record {record} was being sent") from None
             # The plan starts at the strobe's rise, on the caller's clock.
             to_mono_s = entry_s - t_s
-            shot = self._plan.command(index, rise_s - to_mono_s)
+            shot = self._plan.command(index, rise_s - to_mono_s, hold_s=hold_s)
             latency_s = self._rail.command_latency_s
             returns = int(index) != self._records.centre_index
             follow = _Follow(

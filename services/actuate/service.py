@@ -159,7 +159,7 @@ class ActuateService:
         assert abs(record_x_m) <= self.soft_limit_m + 1e-9
         with self._lock:
             try:
-                self.rail.command(index, received_ns / 1e9)
+                self.rail.command(index, received_ns / 1e9, hold_s=command.hold_s)
             except RailBusyError as error:
                 busy = str(error)
             else:

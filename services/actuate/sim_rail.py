@@ -2,8 +2,8 @@
 
 It behaves as the paper's Festo axis: a shot is one index, sent once; the carriage starts
 `command_latency_s` later on the record's precomputed move, holds the target, and goes
-back to the centre `return_delay_s` after it arrived (or when told to, once it has
-arrived). It takes no new command until it is back at rest at the centre, because every
+back to the centre `return_delay_s` after it arrived and the ball was due (the command's
+`hold_s`; or when told to, once it has arrived). It takes no new command until it is back at rest at the centre, because every
 record's move is planned from the centre. Times are seconds on the rig clock.
 
 `halt(t_s)` (the e-stop, the actuator's watchdog) cuts whatever the carriage is doing: it
@@ -200,8 +200,11 @@ class SimRail:
         self._halts[-1] = released
         return released
 
-    def command(self, index: int, t_s: float) -> RailShot:
+    def command(self, index: int, t_s: float, *, hold_s: float = 0.0) -> RailShot:
         """Send record `index` at time t_s; the move starts command_latency_s later.
+
+        The carriage holds the target until it has arrived and t_s + hold_s (the expected
+        impact) have both passed, then return_delay_s more before it goes back.
 
         Raises RecordIndexError for an index outside the table, RailBusyError while the
         previous shot is not finished (one-shot commands, as on the paper's controller),
@@ -240,7 +243,8 @@ class SimRail:
             command_t_s=t_s,
             start_t_s=start_t_s,
             move=move,
-            return_t_s=start_t_s + move.duration_s + self._settings.return_delay_s,
+            return_t_s=max(start_t_s + move.duration_s, t_s + max(hold_s, 0.0))
+            + self._settings.return_delay_s,
             return_move=plan_move(target_x_m, 0.0, limits=self._records.limits),
         )
         self._shots.append(shot)

@@ -186,6 +186,7 @@ class EstimateService:
                 issued_us=self._micros(decision.commit_time_s),
                 issued_ns=command_ns,
                 reason=reason,
+                hold_s=float(np.clip(decision.t_impact_s - decision.commit_time_s, 0.0, 10.0)),
                 stamps=stamps.model_copy(update={"command_ns": command_ns}),
             )
         )

@@ -16,6 +16,7 @@ A shot it cannot finish (no prediction for `estimate.prediction_timeout_s`, no c
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 
@@ -62,6 +63,12 @@ def fetch_rail_table(runtime: ServiceRuntime, *, timeout_s: float) -> RailTable:
     raise RailTableError(
         f"no actuate service answered on {keys.rail_table} within {timeout_s:.1f} s"
     )
+
+
+def _hold_s(decision: Decision) -> float:
+    """How long after the decision the ball is due (0 to 10 s; 0 if that is not finite)."""
+    due_s = decision.t_impact_s - decision.commit_time_s
+    return min(max(due_s, 0.0), 10.0) if math.isfinite(due_s) else 0.0
 
 
 class EstimateService:
@@ -186,7 +193,7 @@ class EstimateService:
                 issued_us=self._micros(decision.commit_time_s),
                 issued_ns=command_ns,
                 reason=reason,
-                hold_s=float(np.clip(decision.t_impact_s - decision.commit_time_s, 0.0, 10.0)),
+                hold_s=_hold_s(decision),
                 stamps=stamps.model_copy(update={"command_ns": command_ns}),
             )
         )

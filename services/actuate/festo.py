@@ -10,7 +10,8 @@ its start input rises. A move is therefore:
 4. the bits are held until MC is back, then cleared.
 
 After a shot the driver sends the centre record `rail.return_delay_s` after the planned
-arrival or the expected impact (`hold_s`), whichever is later, as the simulated rail returns, and takes no new shot until MC says it is back.
+arrival or the expected impact (`hold_s`), whichever is later, as the simulated rail
+returns, and takes no new shot until MC says it is back.
 Wiring and what was (and was not) confirmed about the CMMP-AS inputs: docs/wiring.md.
 Requesting, reading and writing the lines: services/actuate/festo_lines.py.
 

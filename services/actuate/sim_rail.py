@@ -3,8 +3,8 @@
 It behaves as the paper's Festo axis: a shot is one index, sent once; the carriage starts
 `command_latency_s` later on the record's precomputed move, holds the target, and goes
 back to the centre `return_delay_s` after it arrived and the ball was due (the command's
-`hold_s`; or when told to, once it has arrived). It takes no new command until it is back at rest at the centre, because every
-record's move is planned from the centre. Times are seconds on the rig clock.
+`hold_s`; or when told to, once it has arrived). It takes no new command until it is back
+at rest at the centre, because every record's move is planned from the centre. Times are seconds on the rig clock.
 
 `halt(t_s)` (the e-stop, the actuator's watchdog) cuts whatever the carriage is doing: it
 brakes at once with the planner's limits to the nearest stop, holds there and refuses every

@@ -44,6 +44,7 @@ from shared.config import (
     RailSettings,
     parse_config,
 )
+from shared.errors import EvcatcherError
 from tests.fake_gpiod import FakeChip, FakeGpiod, FakeLineRequest
 
 CHIP = "/dev/gpiochip0"
@@ -399,6 +400,8 @@ def test_commands_refused_while_busy_and_for_bad_indices(
     assert controller.records_started() == [16]
     with pytest.raises(RecordIndexError):
         rail.command(rail.records.count, time.time())
+    with pytest.raises(EvcatcherError, match="hold_s must be finite"):
+        rail.command(3, time.time(), hold_s=float("nan"))
     assert controller.records_started() == [16]
     rail.command(3, time.time())
     with pytest.raises(RailBusyError, match="busy"):

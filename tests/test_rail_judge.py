@@ -134,6 +134,10 @@ def test_bad_commands_raise(records: PositionRecords) -> None:
         rail.command(3, 9.0)
     with pytest.raises(EvcatcherError, match="finite"):
         rail.command(3, float("inf"))
+    for hold_s in (-0.1, float("nan")):
+        with pytest.raises(EvcatcherError, match="hold_s must be finite and >= 0"):
+            rail.command(3, 20.0, hold_s=hold_s)
+    assert len(rail.shots) == 1  # the refused commands left no shot behind
 
 
 def _ball(x_m: float, z_m: float = 0.2) -> np.ndarray:

@@ -35,7 +35,13 @@ import numpy.typing as npt
 from services.actuate.festo_lines import FestoError, FestoLines, load_gpiod
 from services.actuate.planner import FloatArray
 from services.actuate.records import PositionRecords
-from services.actuate.sim_rail import RailBusyError, RailHaltedError, RailShot, SimRail
+from services.actuate.sim_rail import (
+    RailBusyError,
+    RailHaltedError,
+    RailShot,
+    SimRail,
+    check_hold,
+)
 from shared.config import ConfigError, FestoSettings, RailSettings
 from shared.errors import EvcatcherError
 
@@ -333,6 +339,7 @@ class FestoRail:
         """
         entry_s = time.monotonic()
         t_s = _check_time(t_s)
+        hold_s = check_hold(hold_s)  # before any line moves
         with self._lock:
             self._refuse_if_busy(f"record index {index}")
             if self._fault is not None:

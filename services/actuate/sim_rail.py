@@ -4,7 +4,8 @@ It behaves as the paper's Festo axis: a shot is one index, sent once; the carria
 `command_latency_s` later on the record's precomputed move, holds the target, and goes
 back to the centre `return_delay_s` after it arrived and the ball was due (the command's
 `hold_s`; or when told to, once it has arrived). It takes no new command until it is back
-at rest at the centre, because every record's move is planned from the centre. Times are seconds on the rig clock.
+at rest at the centre, because every record's move is planned from the centre. Times are
+seconds on the rig clock.
 
 `halt(t_s)` (the e-stop, the actuator's watchdog) cuts whatever the carriage is doing: it
 brakes at once with the planner's limits to the nearest stop, holds there and refuses every
@@ -99,6 +100,13 @@ def _check_time(t_s: float) -> float:
     if not math.isfinite(t_s):
         raise EvcatcherError(f"rail command time must be finite, got {t_s}")
     return float(t_s)
+
+
+def check_hold(hold_s: float) -> float:
+    """A command's hold (s after it, see `SimRail.command`); EvcatcherError unless >= 0."""
+    if not (math.isfinite(hold_s) and hold_s >= 0):
+        raise EvcatcherError(f"rail hold_s must be finite and >= 0, got {hold_s}")
+    return float(hold_s)
 
 
 class SimRail:
@@ -208,9 +216,11 @@ class SimRail:
 
         Raises RecordIndexError for an index outside the table, RailBusyError while the
         previous shot is not finished (one-shot commands, as on the paper's controller),
-        and EvcatcherError for a time earlier than the previous command.
+        and EvcatcherError for a time earlier than the previous command or a hold_s that
+        is negative or not finite.
         """
         t_s = _check_time(t_s)
+        hold_s = check_hold(hold_s)
         move = self._records.move(index)
         if self.halted:
             raise RailHaltedError(
@@ -243,7 +253,7 @@ class SimRail:
             command_t_s=t_s,
             start_t_s=start_t_s,
             move=move,
-            return_t_s=max(start_t_s + move.duration_s, t_s + max(hold_s, 0.0))
+            return_t_s=max(start_t_s + move.duration_s, t_s + hold_s)
             + self._settings.return_delay_s,
             return_move=plan_move(target_x_m, 0.0, limits=self._records.limits),
         )

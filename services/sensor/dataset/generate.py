@@ -174,13 +174,13 @@ def _simulated(
     Each shot depends on (seed, index) alone, so the records are the same whatever `jobs`.
     Workers are spawned, not forked: the parent may hold threads (numba, torch, zenoh).
     """
+    simulate = partial(_simulate_index, rig, camera, seed)
     if jobs == 1:
-        for index in range(shots):
-            yield simulate_shot(rig, camera, seed=seed, index=index)
+        yield from map(simulate, range(shots))
         return
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=jobs, mp_context=context) as pool:
-        yield from pool.map(partial(_simulate_index, rig, camera, seed), range(shots))
+        yield from pool.map(simulate, range(shots))
 
 
 def generate_dataset(

@@ -288,6 +288,14 @@ def _command(shot_id: int, target_x_m: float, *, age_s: float = 0.0) -> bytes:
     )
 
 
+def _moved_and_home(states: list[RailState]) -> bool:
+    """Whether the carriage moved and is back at rest at the centre since states[0]."""
+    moving = [i for i, state in enumerate(states) if state.moving]
+    return bool(moving) and any(
+        not s.moving and not s.halted and abs(s.x_m) < 1e-6 for s in states[moving[0] + 1 :]
+    )
+
+
 def test_stale_and_unreachable_commands_are_refused_and_limits_hold(stack: Stack) -> None:
     keys = Keys("sim")
     stack.ready()
@@ -313,8 +321,9 @@ def test_stale_and_unreachable_commands_are_refused_and_limits_hold(stack: Stack
     # Inside the reach but past the last record: the carriage goes to the +300 mm record.
     n = len(stack.states.items)
     publisher.put(_command(903, 0.35))
-    assert stack.states.wait(lambda items: any(s.moving for s in items[n:]), 5.0)
-    assert stack.observer.wait_rail_home(5.0)
+    # Moved, then home again, on the one stream of states (the observer's own latest state
+    # comes from another subscriber and may still be the rest before the move).
+    assert stack.states.wait(lambda items: _moved_and_home(items[n:]), 5.0)
     peak = max(s.x_m for s in stack.states.items[n:])
     assert 0.25 < peak <= HALF_SPAN_M
 

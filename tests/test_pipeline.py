@@ -144,3 +144,16 @@ def test_samples_and_sim_commands(tmp_path: Path, capsys: pytest.CaptureFixture[
     assert cli_main(["sim", "--shots", "3", "--seed", "4", "--policy", "oracle"]) == 0
     assert "oracle: 100.0% caught (3/3)" in capsys.readouterr().out
     assert cli_main(["dataset", "samples", str(data), str(out), "--count", "0"]) == 2
+    # --shots picks a range: shot 1 alone gives the second half of the full set.
+    second = tmp_path / "second.npz"
+    assert (
+        cli_main(["dataset", "samples", str(data), str(second), "--count", "5", "--shots", "1:2"])
+        == 0
+    )
+    one = load_sampleset(second)
+    assert one.impact_x_m.shape == (1,)
+    np.testing.assert_array_equal(one.inputs, samples.inputs[5:])
+    assert one.impact_x_m[0] == samples.impact_x_m[1]
+    for bad in ("1:1", "0:3", "2", "a:b", "-1:1"):
+        assert cli_main(["dataset", "samples", str(data), str(second), f"--shots={bad}"]) == 2
+    assert "0 <= START < STOP <= 2" in capsys.readouterr().err

@@ -122,6 +122,33 @@ def test_event_volume_resized_to_the_network_size() -> None:
     assert float(small.astype(np.float64).sum()) * 12 == pytest.approx(n, rel=1e-5)
 
 
+@pytest.mark.parametrize(
+    ("width_px", "height_px", "size_px"),
+    [(640, 480, 128), (640, 480, 250), (37, 23, 10), (12, 9, 20)],
+)
+def test_event_volume_binned_into_cells_equals_the_resized_volume(
+    width_px: int, height_px: int, size_px: int
+) -> None:
+    # Non-integer ratios (cells share a boundary pixel, counted in both) and upsampling (a
+    # pixel in several cells): binning straight into the cells gives the area resize of the
+    # full-resolution volume, including events on every shared boundary pixel.
+    rng = np.random.default_rng(size_px)
+    n = 4_000
+    x = rng.integers(0, width_px, n)
+    y = rng.integers(0, height_px, n)
+    x[:width_px] = np.arange(width_px)
+    y[:height_px] = np.arange(height_px)
+    events = make_events(np.sort(rng.integers(0, 30_000, n)), x, y, rng.integers(0, 2, n))
+    full = event_volume(events, width_px=width_px, height_px=height_px)
+    small = event_volume(events, width_px=width_px, height_px=height_px, size_px=size_px)
+    assert small.shape == (2 * B, size_px, size_px)
+    assert small.dtype == np.float32
+    np.testing.assert_allclose(small, resize_area(full, size_px), rtol=1e-5, atol=1e-6)
+    empty = event_volume(empty_events(), width_px=width_px, height_px=height_px, size_px=size_px)
+    assert empty.shape == (2 * B, size_px, size_px)
+    assert not empty.any()
+
+
 def test_event_volume_rejects_bad_input() -> None:
     events = make_events([0, 1], [0, 9], [0, 0], [0, 1])
     with pytest.raises(BehiError, match="outside the 4x3 sensor"):
@@ -130,6 +157,8 @@ def test_event_volume_rejects_bad_input() -> None:
         event_volume(make_events([0], [0], [0], [-1]), width_px=4, height_px=3)
     with pytest.raises(BehiError, match="bins"):
         event_volume(events[:1], width_px=4, height_px=3, bins=1)
+    with pytest.raises(BehiError, match="output size"):
+        event_volume(events[:1], width_px=4, height_px=3, size_px=0)
 
 
 # --- grayscale frame stack -----------------------------------------------------------------

@@ -102,6 +102,11 @@ def register(parser: argparse.ArgumentParser) -> None:
     samples.add_argument(
         "--count", type=int, default=30, help="inputs per shot, one per BEHI period (default 30)"
     )
+    samples.add_argument(
+        "--shots",
+        metavar="START:STOP",
+        help="only shots START..STOP-1 (default: all), e.g. 0:800 for an equal-budget baseline",
+    )
     add_config_options(samples)
     samples.set_defaults(run=_samples)
 
@@ -173,13 +178,30 @@ def _samples(args: argparse.Namespace) -> int:
     from shared.sampleset import save_sampleset
 
     dataset = open_dataset(args.dataset)
+    shots = None if args.shots is None else _shot_range(args.shots, len(dataset))
     rig = dataset.rig.model_copy(update={"behi": config.behi})
     built = build_sampleset(
-        dataset, config=rig, representation=args.representation, count=args.count
+        dataset, config=rig, representation=args.representation, count=args.count, shots=shots
     )
     save_sampleset(args.out, built)
-    print(f"wrote {len(built)} {args.representation} inputs of {len(dataset)} shots to {args.out}")
+    used = len(dataset) if shots is None else len(shots)
+    print(f"wrote {len(built)} {args.representation} inputs of {used} shots to {args.out}")
     return 0
+
+
+def _shot_range(text: str, total: int) -> list[int]:
+    """The shots of --shots START:STOP, within a dataset of `total` shots."""
+    start_text, colon, stop_text = text.partition(":")
+    try:
+        start, stop = int(start_text), int(stop_text)
+    except ValueError:
+        start = stop = -1
+    if not colon or not 0 <= start < stop <= total:
+        raise UsageError(
+            f"--shots must be START:STOP with 0 <= START < STOP <= {total} (the dataset's "
+            f"shots), got {text!r}"
+        )
+    return list(range(start, stop))
 
 
 def _convert(args: argparse.Namespace) -> int:

@@ -76,7 +76,7 @@ def _cell_sums(values: npt.NDArray[Any], size_px: int, dtype: type[np.generic]) 
     return cols[:, col_high] - cols[:, col_low]
 
 
-def _cell_areas(height_px: int, width_px: int, size_px: int) -> npt.NDArray[np.float64]:
+def cell_areas(height_px: int, width_px: int, size_px: int) -> npt.NDArray[np.float64]:
     row_low, row_high = cell_bounds(height_px, size_px)
     col_low, col_high = cell_bounds(width_px, size_px)
     return np.outer(row_high - row_low, col_high - col_low).astype(np.float64)
@@ -90,7 +90,7 @@ def resize_area(values: npt.NDArray[Any], size_px: int) -> npt.NDArray[np.float3
     _check(values, size_px)
     exact = np.issubdtype(values.dtype, np.integer) or values.dtype == np.bool_
     sums = _cell_sums(values, size_px, np.int64 if exact else np.float64)
-    means = sums / _cell_areas(values.shape[-2], values.shape[-1], size_px)
+    means = sums / cell_areas(values.shape[-2], values.shape[-1], size_px)
     return means.astype(np.float32)
 
 

@@ -15,7 +15,12 @@ added and then imaged (the live sensor's pattern). Chunks and stores are cut bef
 dv: `EdgeMapAccumulator.accept` + `generateFrame` (one frame per window); tonic:
 `ToFrame(sensor_size=(640, 480, 2), n_time_bins=1)` on an (x, y, t, p) structured array.
 
-Run: .venv/bin/python bench/bench_behi.py   (about 10 s)
+Last, the cost of one network input every 10 ms on the trail: the BEHI (add the chunk, image,
+max-pool to the input size) against the event volume baseline (services/sensor/volume.py), which
+must be rebuilt from every event since the trigger each time (its time bins are normalised by
+the first and last event), and the bytes each puts on the wire.
+
+Run: .venv/bin/python bench/bench_behi.py   (about 15 s)
 """
 
 from __future__ import annotations
@@ -34,6 +39,7 @@ import tonic
 from services.sensor.behi import BehiAccumulator, Window
 from services.sensor.events import EVENT_DTYPE, Events
 from services.sensor.resize import RESIZE_METHODS, resize_binary
+from services.sensor.volume import VOLUME_BINS, event_volume
 
 WIDTH_PX, HEIGHT_PX = 640, 480
 INPUT_SIZE_PX = 250
@@ -240,11 +246,47 @@ def report_resize() -> None:
         )
 
 
+def report_inputs(case: Case) -> None:
+    """Per 10 ms network input on case: BEHI against the event volume, time and bytes."""
+    edges = _chunk_edges(case)
+    cuts = np.searchsorted(case.events["t_us"], edges)
+    chunks = np.split(case.events, cuts[:-1])
+    accumulator = BehiAccumulator(WIDTH_PX, HEIGHT_PX)
+
+    def behi_inputs() -> None:
+        accumulator.reset(case.start_us)
+        for chunk, end_us in zip(chunks, edges, strict=True):
+            accumulator.add(chunk)
+            resize_binary(accumulator.image(end_us), INPUT_SIZE_PX)
+
+    def volume_inputs() -> None:
+        for cut in cuts:
+            event_volume(
+                case.events[:cut], width_px=WIDTH_PX, height_px=HEIGHT_PX, size_px=INPUT_SIZE_PX
+            )
+
+    behi_s = _best_s(behi_inputs, repeats=5) / len(edges)
+    volume_s = _best_s(volume_inputs, repeats=3) / len(edges)
+    behi_bytes = WIDTH_PX * HEIGHT_PX // 8
+    volume_bytes = 2 * VOLUME_BINS * INPUT_SIZE_PX * INPUT_SIZE_PX * 2
+    print(
+        f"\none network input every {CHUNK_US // 1000} ms over the {case.name}"
+        f" ({len(edges)} inputs, {INPUT_SIZE_PX} px):"
+    )
+    print(
+        f"  BEHI {behi_s * 1e3:6.2f} ms, {behi_bytes:,} B packed"
+        f" | event volume {volume_s * 1e3:6.2f} ms, {volume_bytes:,} B float16"
+        f" | volume/BEHI {volume_s / behi_s:5.1f}x time, {volume_bytes / behi_bytes:5.0f}x bytes"
+    )
+
+
 def main() -> None:
     ratios: list[tuple[str, float, float]] = []
-    for case in (random_case(), trail_case()):
+    trail = trail_case()
+    for case in (random_case(), trail):
         ratios += report_throughput(case)
     report_resize()
+    report_inputs(trail)
     print("\ntargets: ours >= 1.0x dv-processing, >= 10x tonic")
     for label, vs_dv, vs_tonic in ratios:
         met = vs_dv >= TARGET_VS_DV and vs_tonic >= TARGET_VS_TONIC

@@ -23,7 +23,6 @@ move ended, within the planned time plus `motion_timeout_s` or the driver faults
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
 from dataclasses import dataclass
@@ -41,9 +40,9 @@ from services.actuate.sim_rail import (
     RailShot,
     SimRail,
     check_hold,
+    check_time,
 )
 from shared.config import ConfigError, FestoSettings, RailSettings
-from shared.errors import EvcatcherError
 
 log = logging.getLogger("evcatcher.actuate.festo")
 
@@ -104,12 +103,6 @@ class _Follow:
     # When to strobe the centre record (None: the shot was to the centre).
     return_strobe_s: float | None
     return_duration_s: float
-
-
-def _check_time(t_s: float) -> float:
-    if not math.isfinite(t_s):
-        raise EvcatcherError(f"rail command time must be finite, got {t_s}")
-    return float(t_s)
 
 
 class FestoRail:
@@ -338,7 +331,7 @@ class FestoRail:
         faulted (centre(), home() or release() clears the fault; `fault` says what it was).
         """
         entry_s = time.monotonic()
-        t_s = _check_time(t_s)
+        t_s = check_time(t_s)
         hold_s = check_hold(hold_s)  # before any line moves
         with self._lock:
             self._refuse_if_busy(f"record index {index}")
@@ -490,7 +483,7 @@ class FestoRail:
         reports the carriage still at its planned position at t_s until it is centred again.
         A second halt while halted changes nothing.
         """
-        t_s = _check_time(t_s)
+        t_s = check_time(t_s)
         self._stop.set()
         self._lines.all_off()
         worker = self._worker
@@ -511,7 +504,7 @@ class FestoRail:
         until the centre record's MC is back; a controller that does not come ready or does
         not centre leaves the rail faulted (`fault`), as a failed shot does.
         """
-        _check_time(t_s)
+        check_time(t_s)
         with self._lock:
             if self._halted_at_s is None or self._closed:
                 return

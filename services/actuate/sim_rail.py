@@ -96,7 +96,8 @@ class RailHalt:
         return min(self.release_t_s + self.return_move.duration_s, self.cut_t_s)
 
 
-def _check_time(t_s: float) -> float:
+def check_time(t_s: float) -> float:
+    """A command's time (s); EvcatcherError unless finite (both rail drivers)."""
     if not math.isfinite(t_s):
         raise EvcatcherError(f"rail command time must be finite, got {t_s}")
     return float(t_s)
@@ -163,7 +164,7 @@ class SimRail:
         cannot happen with moves planned inside them, but a limit is a limit), the
         carriage finishes its move to the target and holds there.
         """
-        t_s = _check_time(t_s)
+        t_s = check_time(t_s)
         if self.halted:
             return self._halts[-1]
         pos, vel, acc = self.state_at(np.array([t_s]))
@@ -192,7 +193,7 @@ class SimRail:
         """Lift the halt at t_s: the carriage goes back to the centre (command_latency_s
         later, and not before it has stopped) and takes commands once there. A no-op when
         not halted (returns None)."""
-        t_s = _check_time(t_s)
+        t_s = check_time(t_s)
         if not self.halted:
             return None
         halt = self._halts[-1]
@@ -219,7 +220,7 @@ class SimRail:
         and EvcatcherError for a time earlier than the previous command or a hold_s that
         is negative or not finite.
         """
-        t_s = _check_time(t_s)
+        t_s = check_time(t_s)
         hold_s = check_hold(hold_s)
         move = self._records.move(index)
         if self.halted:
@@ -270,7 +271,7 @@ class SimRail:
         carriage is at the centre or its return has begun by then; RailBusyError while the
         move to the target is still running (a move cannot be interrupted).
         """
-        t_s = _check_time(t_s)
+        t_s = check_time(t_s)
         if not self._shots:
             return
         last = self._shots[-1]

@@ -61,5 +61,10 @@ def test_demo_catches_seeded_shots_and_records_them(tmp_path: Path) -> None:
     assert caught is not None, result.stdout
     assert caught.group(1) == caught.group(2) == "4", result.stdout
     assert "lost" not in result.stdout.split("caught")[1]
+    # The total and each stage of the committing BEHI are reported.
+    assert re.search(r"latency last event -> command: p50 [\d.]+ ms", result.stdout)
+    stages = dict(re.findall(r"(\w+->\w+) ([\d.]+) ms", result.stdout))
+    assert set(stages) == {"event->behi", "behi->predict", "predict->estimate", "estimate->command"}
+    assert all(float(ms) > 0 for ms in stages.values()), stages
     paths = {str(chunk.entity_path) for chunk in RrdReader(recording).stream()}
     assert paths >= ENTITIES, f"missing {sorted(ENTITIES - paths)}"

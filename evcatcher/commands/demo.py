@@ -272,6 +272,7 @@ def _summary(logs: list[ShotLog], config: RigConfig, *, seed: int) -> str:
             f"latency last event -> command: p50 {np.percentile(latency, 50):.2f} ms, "
             f"p99 {np.percentile(latency, 99):.2f} ms"
         )
+        lines.append(f"  per stage, p50: {_stage_medians([log.command for log in logs])}")
     lost = n - sum(1 for log in logs if log.result)
     if lost:
         lines.append(f"lost shots (no verdict): {lost}")
@@ -370,3 +371,13 @@ def register(parser: argparse.ArgumentParser) -> None:
         help="restart a service that dies during the run (default on)",
     )
     parser.set_defaults(run=run)
+
+
+def _stage_medians(commands: list[RailCommand | None]) -> str:
+    """Median of each stage's latency (Stamps.latencies_ms) over the committed shots."""
+    stages: dict[str, list[float]] = {}
+    for command in commands:
+        if command is not None:
+            for stage, ms in command.stamps.latencies_ms().items():
+                stages.setdefault(stage, []).append(ms)
+    return ", ".join(f"{stage} {np.median(ms):.2f} ms" for stage, ms in stages.items())

@@ -149,6 +149,18 @@ class MocapSettings(Settings):
     dropout_max_samples: int = Field(8, ge=1)
 
 
+def recent_ages(value: object) -> object:
+    """behi.recent_s as written, one age (0 for none) or a list of them -> a tuple of ages.
+
+    Checkpoints and sample sets made before the list form hold one number; this reads both.
+    """
+    if isinstance(value, int | float) and not isinstance(value, bool):
+        return () if value == 0 else (value,)
+    if isinstance(value, list):
+        return tuple(value)
+    return value
+
+
 class BehiSettings(Settings):
     """Binary Event History Images: how often, over what window, at what network size."""
 
@@ -172,20 +184,37 @@ class BehiSettings(Settings):
     # shots by 250 ms). Measured at 500 training shots it lost more early precision than it
     # won late (docs/perception.md), so it is off.
     full_view: bool = False
-    # Ours: with recent_s > 0, one more channel over the crop, the pixels whose latest event
-    # lies in the last recent_s: where the ball is now, beside where it has been. A BEHI since
-    # the trigger holds no time; this channel dates the trail's end. The shipped model takes
-    # it (0.02 s; measured in docs/perception.md); 0 turns it off (a one-channel model).
-    recent_s: float = Field(0.02, ge=0)
+    # Ours: one more channel over the crop per age in recent_s, the pixels whose latest event
+    # lies in the last `age` seconds: where the ball is now, beside where it has been. A BEHI
+    # since the trigger holds no time; these channels date the trail. The shipped model takes
+    # one (0.02 s; measured in docs/perception.md); 0 or [] turns them off (a one-channel
+    # model); a list of increasing ages, e.g. [0.01, 0.02, 0.04, 0.08, 0.16], gives one
+    # channel each.
+    recent_s: tuple[float, ...] = (0.02,)
+
+    @field_validator("recent_s", mode="before")
+    @classmethod
+    def _one_age(cls, value: object) -> object:
+        return recent_ages(value)
+
+    @field_validator("recent_s")
+    @classmethod
+    def _ages(cls, ages: tuple[float, ...]) -> tuple[float, ...]:
+        if any(not 0 < age < 1e3 for age in ages) or list(ages) != sorted(set(ages)):
+            raise ValueError(
+                f"recent_s must be 0 or ages in seconds, each > 0 and increasing; got {list(ages)}"
+            )
+        return ages
 
     @property
     def channel_names(self) -> tuple[str, ...]:
         """The channels of a BEHI as the network takes it, in order (the first is the crop)."""
-        return (
-            ("crop",)
-            + (("full_view",) if self.full_view else ())
-            + (("recent",) if self.recent_s > 0 else ())
+        recent = (
+            ("recent",)
+            if len(self.recent_s) == 1
+            else tuple(f"recent_{age * 1e3:g}ms" for age in self.recent_s)
         )
+        return ("crop",) + (("full_view",) if self.full_view else ()) + recent
 
     @property
     def channels(self) -> int:

@@ -55,7 +55,7 @@ class Behi(Message):
 
     `channels` is `BehiSettings.channels`, in the order of `BehiSettings.channel_names`:
     channel 0 is the crop, then the whole sensor (`behi.full_view`), then the crop's recent
-    events (`behi.recent_s`), all at width_px x height_px.
+    events, one channel per age of `behi.recent_s`, all at width_px x height_px.
     """
 
     schema_name = "behi"

@@ -128,6 +128,16 @@ def test_sliding_window_drops_old_pixels_and_keeps_refreshed_ones() -> None:
     assert acc.last_event_us == 14
     np.testing.assert_array_equal(acc.image(23)[0, :3], [0, 0, 1])  # window [13, 23)
     assert acc.n_events == 1
+    # A shorter window of the same accumulator: [19, 23) holds none of them, [14, 23) the last.
+    np.testing.assert_array_equal(acc.image(23, window_us=4)[0, :3], [0, 0, 0])
+    np.testing.assert_array_equal(acc.image(23, window_us=9)[0, :3], [0, 0, 1])
+    for bad in (0, 11):
+        with pytest.raises(BehiError, match=f"window_us {bad} asked of a BEHI whose window is 10"):
+            acc.image(23, window_us=bad)
+    since = BehiAccumulator(W, H)
+    since.reset(0)
+    with pytest.raises(BehiError, match="only a sliding BEHI"):
+        since.image(5, window_us=4)
 
 
 def test_sliding_keeps_the_latest_time_of_a_pixel_hit_many_times_in_one_batch() -> None:

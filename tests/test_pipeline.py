@@ -121,6 +121,40 @@ def test_recent_channel_holds_the_crops_latest_events_only() -> None:
         _settings(recent_s=-0.01)
 
 
+def test_recent_channels_at_several_ages_share_one_accumulator() -> None:
+    settings = _settings(crop_px=(32, 16, 32, 32), recent_s=[0.002, 0.005, 0.02])
+    assert settings.recent_s == (0.002, 0.005, 0.02)
+    assert settings.channel_names == ("crop", "recent_2ms", "recent_5ms", "recent_20ms")
+    pipeline = BehiPipeline(settings, width_px=64, height_px=48, max_count=2)
+    pipeline.trigger(0, 0)
+    # Three crop pixels last fired 9, 4 and 1 ms before the 10 ms end; at 20 ms, 19, 14, 11 ms.
+    pipeline.feed(make_events([1_000, 6_000, 9_000], [34, 40, 50], [18, 30, 40], 1))
+    first, second = pipeline.advance(20_000)
+    assert first.images.shape == (4, 16, 16)
+    assert [int(image.sum()) for image in first.images] == [3, 1, 2, 3]
+    assert first.images[1][(40 - 16) // 2, (50 - 32) // 2] == 1
+    assert [int(image.sum()) for image in second.images] == [3, 0, 0, 3]
+    # Each age's channel is the one-age pipeline's recent channel.
+    for k, age in enumerate(settings.recent_s):
+        alone = BehiPipeline(
+            _settings(crop_px=(32, 16, 32, 32), recent_s=age),
+            width_px=64,
+            height_px=48,
+            max_count=2,
+        )
+        alone.trigger(0, 0)
+        alone.feed(make_events([1_000, 6_000, 9_000], [34, 40, 50], [18, 30, 40], 1))
+        for frame, single in zip((first, second), alone.advance(20_000), strict=True):
+            np.testing.assert_array_equal(frame.images[1 + k], single.images[1])
+    # One number is one age, 0 none; ages must be positive and increasing.
+    assert _settings(recent_s=0.01).recent_s == (0.01,)
+    assert _settings(recent_s=0).channel_names == ("crop",)
+    assert _settings(recent_s=[]).channels == 1
+    for bad in ([0.02, 0.01], [0.01, 0.01], [0.0, 0.01], -0.01, [float("nan")]):
+        with pytest.raises(ValidationError, match="recent_s must be 0 or ages"):
+            _settings(recent_s=bad)
+
+
 def test_bad_crop_and_grey_resize_are_refused() -> None:
     with pytest.raises(BehiError, match="outside the 64x48 sensor"):
         BehiPipeline(_settings(crop_px=(40, 0, 32, 48)), width_px=64, height_px=48, max_count=1)

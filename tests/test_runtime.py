@@ -200,3 +200,15 @@ def test_the_shipped_model_refuses_a_rig_with_other_behi_settings() -> None:
         check_behi_settings(
             predictor, load_config(overrides=["behi.window='sliding'"]).behi, model_path="m"
         )
+    # The shipped checkpoint holds recent_s as one number (0.02): the same age written as a list
+    # is the same rig, a second age is not.
+    assert predictor.behi["recent_s"] == 0.02
+    check_behi_settings(
+        predictor, load_config(overrides=["behi.recent_s=[0.02]"]).behi, model_path="m"
+    )
+    with pytest.raises(
+        EvcatcherError, match=r"behi\.recent_s = \[0\.02\], this rig has \[0\.02, 0\.04\]"
+    ):
+        check_behi_settings(
+            predictor, load_config(overrides=["behi.recent_s=[0.02, 0.04]"]).behi, model_path="m"
+        )

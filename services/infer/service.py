@@ -15,7 +15,7 @@ import threading
 import numpy as np
 
 from services.infer.runtime import Predictor, predictor_from_settings
-from shared.config import BehiSettings
+from shared.config import BehiSettings, recent_ages
 from shared.errors import EvcatcherError
 from shared.messages import Behi, Prediction
 from shared.runtime import ServiceRuntime
@@ -48,6 +48,8 @@ def check_behi_settings(predictor: Predictor, settings: BehiSettings, *, model_p
     live = settings.model_dump(mode="json")
     for name in _BEHI_CONTRACT:
         trained = predictor.behi.get(name)
+        if name == "recent_s" and isinstance(ages := recent_ages(trained), tuple):
+            trained = list(ages)  # checkpoints before the list form hold one number
         if trained is not None and trained != live[name]:
             raise EvcatcherError(
                 f"{model_path} was trained with behi.{name} = {trained}, this rig has {live[name]}"

@@ -268,17 +268,30 @@ class BehiAccumulator:
                 self._applied_t_us.pop(0)
 
     def image(
-        self, t_us: int, *, copy: bool = True, region: tuple[slice, slice] | None = None
+        self,
+        t_us: int,
+        *,
+        copy: bool = True,
+        region: tuple[slice, slice] | None = None,
+        window_us: int | None = None,
     ) -> npt.NDArray[np.uint8]:
         """The BEHI at t_us: (H, W) uint8, 1 where a pixel saw an event in the window.
 
         The window is [start, t_us) or, sliding, [t_us - window_us, t_us) (and not before the
         start). `region` (rows, columns) returns only that part, and a sliding BEHI then
-        compares only its pixels' times. Times must not decrease between calls; BehiError
-        otherwise. With copy=False the image may be a read-only view that later events
-        change (read it at once).
+        compares only its pixels' times. A sliding BEHI may be asked for a shorter
+        `window_us` than its own (1 .. its window). Times must not decrease between calls;
+        BehiError otherwise. With copy=False the image may be a read-only view that later
+        events change (read it at once).
         """
         t_us = int(t_us)
+        if window_us is not None and (
+            self.window_us is None or not 0 < window_us <= self.window_us
+        ):
+            raise BehiError(
+                f"window_us {window_us} asked of a BEHI whose window is {self.window_us} us;"
+                " only a sliding BEHI gives a shorter window"
+            )
         self._advance(t_us)
         rows, cols = region if region is not None else (slice(None), slice(None))
         if self._seen is not None:
@@ -290,7 +303,8 @@ class BehiAccumulator:
         assert self._latest_us is not None
         assert self.window_us is not None
         latest = self._latest_us.reshape(self.height_px, self.width_px)[rows, cols]
-        recent: npt.NDArray[np.uint8] = (latest >= t_us - self.window_us).view(np.uint8)
+        window = self.window_us if window_us is None else window_us
+        recent: npt.NDArray[np.uint8] = (latest >= t_us - window).view(np.uint8)
         return recent
 
     def _window_start_us(self) -> int:

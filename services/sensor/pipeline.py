@@ -79,11 +79,13 @@ class BehiPipeline:
         self.accumulator = BehiAccumulator.from_settings(
             settings, width_px=width_px, height_px=height_px
         )
-        # behi.recent_s: the latest events of every pixel, for the channel of where the ball is.
+        # behi.recent_s: the latest event of every pixel, for the channels of where the ball
+        # is; one sliding accumulator over the oldest age serves every age.
         self.recent: BehiAccumulator | None = None
-        if settings.recent_s > 0:
+        self._recent_us = [round(age * 1e6) for age in settings.recent_s]
+        if self._recent_us:
             self.recent = BehiAccumulator(
-                width_px, height_px, window="sliding", window_us=round(settings.recent_s * 1e6)
+                width_px, height_px, window="sliding", window_us=self._recent_us[-1]
             )
         self.shot_id = -1
         self._trigger_us = 0
@@ -126,8 +128,11 @@ class BehiPipeline:
             if self.settings.full_view:
                 channels.append(resize_binary(image, size, mode))
             if self.recent is not None:
-                recent = self.recent.image(end_us, region=(self._rows, self._cols))
-                channels.append(resize_binary(recent, size, mode))
+                for age_us in self._recent_us:
+                    recent = self.recent.image(
+                        end_us, region=(self._rows, self._cols), window_us=age_us
+                    )
+                    channels.append(resize_binary(recent, size, mode))
             last_us = self.accumulator.last_event_us
             window_start_us = (
                 self._trigger_us

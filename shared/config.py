@@ -149,7 +149,7 @@ class MocapSettings(Settings):
     dropout_max_samples: int = Field(8, ge=1)
 
 
-def recent_ages(value: object) -> object:
+def _recent_ages(value: object) -> object:
     """behi.recent_s as written, one age (0 for none) or a list of them -> a tuple of ages.
 
     Checkpoints and sample sets made before the list form hold one number; this reads both.
@@ -195,7 +195,7 @@ class BehiSettings(Settings):
     @field_validator("recent_s", mode="before")
     @classmethod
     def _one_age(cls, value: object) -> object:
-        return recent_ages(value)
+        return _recent_ages(value)
 
     @field_validator("recent_s")
     @classmethod

@@ -212,3 +212,9 @@ def test_the_shipped_model_refuses_a_rig_with_other_behi_settings() -> None:
         check_behi_settings(
             predictor, load_config(overrides=["behi.recent_s=[0.02, 0.04]"]).behi, model_path="m"
         )
+    # A checkpoint whose settings do not validate is refused by name, not compared.
+    predictor.behi = dict(predictor.behi, recent_s=[0.04, 0.02])
+    with pytest.raises(
+        EvcatcherError, match=r"m holds BEHI settings this rig cannot read(.|\n)*recent_s"
+    ):
+        check_behi_settings(predictor, load_config().behi, model_path="m")

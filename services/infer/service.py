@@ -13,9 +13,10 @@ import queue
 import threading
 
 import numpy as np
+from pydantic import ValidationError
 
 from services.infer.runtime import Predictor, predictor_from_settings
-from shared.config import BehiSettings, recent_ages
+from shared.config import BehiSettings
 from shared.errors import EvcatcherError
 from shared.messages import Behi, Prediction
 from shared.runtime import ServiceRuntime
@@ -46,13 +47,19 @@ def check_behi_settings(predictor: Predictor, settings: BehiSettings, *, model_p
         log.warning("%s does not say which BEHI settings it was trained on", model_path)
         return
     live = settings.model_dump(mode="json")
-    for name in _BEHI_CONTRACT:
-        trained = predictor.behi.get(name)
-        if name == "recent_s" and isinstance(ages := recent_ages(trained), tuple):
-            trained = list(ages)  # checkpoints before the list form hold one number
-        if trained is not None and trained != live[name]:
+    held = {name: predictor.behi[name] for name in _BEHI_CONTRACT if name in predictor.behi}
+    # Read through the settings model, so that a value written in an older form (recent_s as
+    # one number before the list form) compares as the rig's own.
+    try:
+        trained = BehiSettings.model_validate(held).model_dump(mode="json")
+    except ValidationError as error:
+        raise EvcatcherError(
+            f"{model_path} holds BEHI settings this rig cannot read: {error}"
+        ) from None
+    for name in held:
+        if trained[name] != live[name]:
             raise EvcatcherError(
-                f"{model_path} was trained with behi.{name} = {trained}, this rig has {live[name]}"
+                f"{model_path} was trained with behi.{name} = {trained[name]}, this rig has {live[name]}"
             )
 
 

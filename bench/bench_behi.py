@@ -128,13 +128,17 @@ def _chunk_edges(case: Case) -> list[int]:
     return list(range(case.start_us + CHUNK_US, case.end_us + 1, CHUNK_US))
 
 
+def _chunks(case: Case, edges: list[int]) -> list[Events]:
+    """The case's events cut at each 10 ms edge (the last chunk ends at the case's end)."""
+    return np.split(case.events, np.searchsorted(case.events["t_us"], edges)[:-1])
+
+
 def bench_ours(
     case: Case, *, chunked: bool, window: Window = "since_trigger"
 ) -> tuple[float, npt.NDArray[np.uint8]]:
     accumulator = BehiAccumulator(WIDTH_PX, HEIGHT_PX, window=window, window_us=SLIDING_WINDOW_US)
     edges = _chunk_edges(case)
-    cuts = np.searchsorted(case.events["t_us"], edges)
-    chunks = np.split(case.events, cuts[:-1])
+    chunks = _chunks(case, edges)
     result: list[npt.NDArray[np.uint8]] = []
 
     def one_add() -> None:
@@ -249,8 +253,7 @@ def report_resize() -> None:
 def report_inputs(case: Case) -> None:
     """Per 10 ms network input on case: BEHI against the event volume, time and bytes."""
     edges = _chunk_edges(case)
-    cuts = np.searchsorted(case.events["t_us"], edges)
-    chunks = np.split(case.events, cuts[:-1])
+    chunks = _chunks(case, edges)
     accumulator = BehiAccumulator(WIDTH_PX, HEIGHT_PX)
 
     def behi_inputs() -> None:
@@ -258,6 +261,8 @@ def report_inputs(case: Case) -> None:
         for chunk, end_us in zip(chunks, edges, strict=True):
             accumulator.add(chunk)
             resize_binary(accumulator.image(end_us), INPUT_SIZE_PX)
+
+    cuts = np.cumsum([chunk.size for chunk in chunks])
 
     def volume_inputs() -> None:
         for cut in cuts:

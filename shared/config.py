@@ -386,6 +386,9 @@ class TrainSettings(Settings):
     threads: int = Field(2, ge=1, le=256)
     # Weight of the Gaussian NLL term (the paper's lambda).
     nll_weight: float = Field(0.1, ge=0, le=100.0)
+    # constant: the paper's fixed learning rate; cosine: it falls from learning_rate to 0 over
+    # the `epochs`, step by step (steadier last epochs, so no need to pick one by validation).
+    lr_schedule: Literal["constant", "cosine"] = "constant"
 
 
 class InferSettings(Settings):

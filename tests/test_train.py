@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -10,10 +11,23 @@ import pytest
 import torch
 
 from evcatcher.commands import train as train_command
-from services.infer.checkpoint import InputMismatchError, load_checkpoint
+from services.infer import train as train_module
+from services.infer.checkpoint import (
+    Checkpoint,
+    InputMismatchError,
+    load_checkpoint,
+    save_checkpoint,
+)
 from services.infer.loss import catcher_loss
 from services.infer.model import build_model, make_spec
-from services.infer.train import TrainingError, best_path, evaluate, input_scale_for, train
+from services.infer.train import (
+    TrainingError,
+    best_path,
+    evaluate,
+    input_scale_for,
+    learning_rate_at,
+    train,
+)
 from shared.config import ModelSettings, TrainSettings
 from shared.errors import EvcatcherError
 from shared.sampleset import SampleSet, SampleSetError, save_sampleset
@@ -48,8 +62,15 @@ def blob_samples(
     )
 
 
-def _settings(epochs: int, seed: int = 0) -> TrainSettings:
-    return TrainSettings(epochs=epochs, learning_rate=2e-3, batch_size=8, seed=seed, threads=1)
+def _settings(epochs: int, seed: int = 0, schedule: str = "constant") -> TrainSettings:
+    return TrainSettings(
+        epochs=epochs,
+        learning_rate=2e-3,
+        batch_size=8,
+        seed=seed,
+        threads=1,
+        lr_schedule=schedule,
+    )
 
 
 def _run(
@@ -61,11 +82,12 @@ def _run(
     resume_path: Path | None = None,
     val: SampleSet | None = None,
     model_settings: ModelSettings | None = None,
+    schedule: str = "constant",
 ) -> None:
     train(
         samples,
         out_path=out,
-        train_settings=_settings(epochs, seed),
+        train_settings=_settings(epochs, seed, schedule),
         model_settings=model_settings,
         val=val,
         resume_path=resume_path,
@@ -143,6 +165,60 @@ def test_resume_after_one_epoch_equals_two_epochs_straight(tmp_path: Path) -> No
         torch.equal(straight.model_state[k], resumed.model_state[k]) for k in straight.model_state
     )
     assert [h["train_loss"] for h in resumed.history] == [h["train_loss"] for h in straight.history]
+
+
+def test_the_cosine_schedule_falls_from_the_learning_rate_to_zero() -> None:
+    constant, cosine = _settings(3), _settings(3, schedule="cosine")
+    assert [learning_rate_at(constant, step, 40) for step in (0, 20, 39)] == [2e-3] * 3
+    rates = [learning_rate_at(cosine, step, 40) for step in range(40)]
+    assert rates[0] == pytest.approx(2e-3)
+    assert rates[20] == pytest.approx(1e-3)
+    assert rates[-1] == pytest.approx(2e-3 * 0.5 * (1 + np.cos(np.pi * 39 / 40)))
+    assert all(later < earlier for earlier, later in itertools.pairwise(rates))
+
+
+def test_training_follows_the_cosine_schedule_and_resumes_on_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    samples = blob_samples(28, seed=6)  # 4 batches of 8 per epoch
+    _run(samples, tmp_path / "straight.pt", epochs=2, schedule="cosine")
+    straight = load_checkpoint(tmp_path / "straight.pt")
+    assert straight.optimizer_state is not None
+    last_lr = straight.optimizer_state["param_groups"][0]["lr"]
+    assert last_lr == pytest.approx(learning_rate_at(straight.train, 7, 8))
+    constant = tmp_path / "constant.pt"
+    _run(samples, constant, epochs=2)
+    assert not torch.equal(
+        straight.model_state["head.weight"], load_checkpoint(constant).model_state["head.weight"]
+    )
+
+    # The same run killed once its first epoch is saved, then resumed, ends where it did.
+    def save_then_stop(path: Path, checkpoint: Checkpoint) -> None:
+        save_checkpoint(path, checkpoint)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(train_module, "save_checkpoint", save_then_stop)
+    with pytest.raises(KeyboardInterrupt):
+        _run(samples, tmp_path / "part.pt", epochs=2, schedule="cosine")
+    monkeypatch.undo()
+    assert load_checkpoint(tmp_path / "part.pt").epoch == 1
+    _run(
+        samples, tmp_path / "part.pt", epochs=2, schedule="cosine", resume_path=tmp_path / "part.pt"
+    )
+    resumed = load_checkpoint(tmp_path / "part.pt")
+    assert all(
+        torch.equal(straight.model_state[k], resumed.model_state[k]) for k in resumed.model_state
+    )
+    with pytest.raises(TrainingError, match="cosine schedule spans the run's epochs"):
+        _run(
+            samples,
+            tmp_path / "part.pt",
+            epochs=3,
+            schedule="cosine",
+            resume_path=tmp_path / "part.pt",
+        )
+    with pytest.raises(TrainingError, match="lr_schedule is constant"):
+        _run(samples, tmp_path / "part.pt", epochs=2, resume_path=tmp_path / "part.pt")
 
 
 def test_resume_refuses_other_training_settings(tmp_path: Path) -> None:
@@ -263,3 +339,8 @@ def test_the_train_command_trains_and_resumes(
     args = parser.parse_args([*common, "--epochs", "0"])
     with pytest.raises(EvcatcherError, match="epochs"):
         args.run(args)
+    args = parser.parse_args([*common, "--epochs", "1", "--lr-schedule", "cosine"])
+    assert args.run(args) == 0
+    assert load_checkpoint(tmp_path / "m.pt").train.lr_schedule == "cosine"
+    with pytest.raises(SystemExit):
+        parser.parse_args([*common, "--lr-schedule", "step"])

@@ -1,13 +1,14 @@
 """`evcatcher train` (train the prediction network on a sample set) and `evcatcher export`.
 
     evcatcher train --samples TRAIN.npz [--val VAL.npz] --out model.pt --epochs 30 \\
-        --lr 2e-4 --batch 16 --seed 0 --variant light [--elapsed-input] [--resume model.pt]
+        --lr 2e-4 [--lr-schedule cosine] --batch 16 --seed 0 --variant light [--elapsed-input] \\
+        [--resume model.pt]
     evcatcher export model.pt model.onnx
 
 torch is imported only when a command runs, so building the command line stays cheap.
 With --resume, options left out take the checkpoint's values; options given must agree
-with it (only --epochs may grow and --threads change), so a resumed run ends where an
-uninterrupted one would.
+with it (only --epochs may grow, unless the schedule is cosine, and --threads change), so a
+resumed run ends where an uninterrupted one would.
 """
 
 from __future__ import annotations
@@ -38,6 +39,12 @@ def register(parser: argparse.ArgumentParser) -> None:
         type=float,
         default=None,
         help=f"Adam learning rate (default {_DEFAULTS.learning_rate})",
+    )
+    parser.add_argument(
+        "--lr-schedule",
+        choices=("constant", "cosine"),
+        default=None,
+        help=f"learning rate over the run: fixed, or cosine decay to 0 (default {_DEFAULTS.lr_schedule})",
     )
     parser.add_argument(
         "--batch", type=int, default=None, help=f"batch size (default {_DEFAULTS.batch_size})"
@@ -97,6 +104,7 @@ def _settings(args: argparse.Namespace) -> tuple[TrainSettings, ModelSettings | 
     given: dict[str, Any] = {
         "epochs": args.epochs,
         "learning_rate": args.lr,
+        "lr_schedule": args.lr_schedule,
         "batch_size": args.batch,
         "seed": args.seed,
         "threads": args.threads,

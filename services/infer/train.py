@@ -205,12 +205,17 @@ def _check_resume(
             f"the requested ones ({model_settings})"
         )
     # The epoch count may grow and the thread count change; anything else changes the result.
-    for name in ("learning_rate", "batch_size", "seed", "nll_weight"):
+    for name in ("learning_rate", "batch_size", "seed", "nll_weight", "lr_schedule"):
         mine, theirs = getattr(train_settings, name), getattr(resumed.train, name)
         if mine != theirs:
             raise TrainingError(
                 f"resume: {name} is {mine}, but the checkpoint was trained with {theirs}"
             )
+    if train_settings.lr_schedule == "cosine" and train_settings.epochs != resumed.train.epochs:
+        raise TrainingError(
+            f"resume: the cosine schedule spans the run's epochs, so they cannot change: "
+            f"{train_settings.epochs} asked for, the checkpoint's run has {resumed.train.epochs}"
+        )
     if train_settings.epochs < resumed.epoch:
         raise TrainingError(
             f"resume: the checkpoint has {resumed.epoch} epochs, more than the {train_settings.epochs} asked for"
@@ -320,6 +325,8 @@ def _run(
             loader=loader,
             train_settings=train_settings,
             epoch=epoch,
+            first_step=(epoch - 1) * len(loader),
+            total_steps=train_settings.epochs * len(loader),
             progress=progress,
         )
         evaluation = (
@@ -356,6 +363,13 @@ def _run(
     return reports
 
 
+def learning_rate_at(train_settings: TrainSettings, step: int, total_steps: int) -> float:
+    """The learning rate of optimiser step `step` (0-based) of a run of `total_steps` steps."""
+    if train_settings.lr_schedule == "constant":
+        return train_settings.learning_rate
+    return 0.5 * train_settings.learning_rate * (1.0 + math.cos(math.pi * step / total_steps))
+
+
 def best_path(out_path: Path) -> Path:
     """Where training keeps the checkpoint of its best validation epoch: `<out>.best.pt`."""
     return out_path.with_name(out_path.stem + ".best" + out_path.suffix)
@@ -368,6 +382,8 @@ def _train_epoch(
     loader: DataLoader[Batch],
     train_settings: TrainSettings,
     epoch: int,
+    first_step: int,
+    total_steps: int,
     progress: bool,
 ) -> float:
     """One pass over the loader; returns the sample-weighted mean training loss."""
@@ -375,7 +391,9 @@ def _train_epoch(
     model.train()
     loss_sum, count = 0.0, 0
     bar = tqdm(loader, desc=f"epoch {epoch}", file=sys.stderr, leave=False, disable=not progress)
-    for inputs, elapsed_s, x_m, ttc_s in bar:
+    for step, (inputs, elapsed_s, x_m, ttc_s) in enumerate(bar, start=first_step):
+        for group in optimizer.param_groups:
+            group["lr"] = learning_rate_at(train_settings, step, total_steps)
         prediction = model(inputs, elapsed_s if settings.elapsed_input else None)
         terms = catcher_loss(
             prediction,

@@ -204,7 +204,8 @@ def _check_resume(
             f"resume: the checkpoint's model settings ({resumed.spec.settings}) differ from "
             f"the requested ones ({model_settings})"
         )
-    # The epoch count may grow and the thread count change; anything else changes the result.
+    # The epoch count may grow (not under the cosine schedule, below) and the thread count
+    # change; anything else changes the result.
     for name in ("learning_rate", "batch_size", "seed", "nll_weight", "lr_schedule"):
         mine, theirs = getattr(train_settings, name), getattr(resumed.train, name)
         if mine != theirs:
@@ -392,8 +393,9 @@ def _train_epoch(
     loss_sum, count = 0.0, 0
     bar = tqdm(loader, desc=f"epoch {epoch}", file=sys.stderr, leave=False, disable=not progress)
     for step, (inputs, elapsed_s, x_m, ttc_s) in enumerate(bar, start=first_step):
+        rate = learning_rate_at(train_settings, step, total_steps)
         for group in optimizer.param_groups:
-            group["lr"] = learning_rate_at(train_settings, step, total_steps)
+            group["lr"] = rate
         prediction = model(inputs, elapsed_s if settings.elapsed_input else None)
         terms = catcher_loss(
             prediction,

@@ -47,6 +47,20 @@ def predict_all(predictor: Predictor, samples: SampleSet, *, batch: int = 64) ->
     return Predictions(np.concatenate(xs), np.concatenate(sigmas), np.concatenate(ttcs))
 
 
+def label_predictions(samples: SampleSet, *, sigma_m: float = 0.001) -> Predictions:
+    """Perfect perception: the labels as predictions, one sigma for all (equal weights).
+
+    Fed through the same estimator and trigger policy, they give the error the motion model
+    and the trigger leave on their own, the floor of an unbiased network (a biased one can
+    land below it on a biased estimator, by luck of the signs).
+    """
+    return Predictions(
+        samples.x_m.astype(np.float64),
+        np.full(len(samples), sigma_m),
+        samples.ttc_s.astype(np.float64),
+    )
+
+
 @dataclass
 class ShotOutcome:
     """The committed estimate of one shot (NaN when the policy never committed)."""

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from evcatcher.cli import main as cli_main
-from evcatcher.evaluate import Predictions, evaluate
+from evcatcher.evaluate import Predictions, evaluate, label_predictions
 from shared.config import BehiSettings, load_config
 from shared.sampleset import SampleSet, save_sampleset
 
@@ -55,6 +55,31 @@ def test_biased_ttc_moves_the_impact_by_slope_times_bias() -> None:
     np.testing.assert_allclose(metrics.impact_mm, [10.0, 6.0, 2.0], atol=1e-6)
 
 
+def test_label_predictions_give_the_line_its_own_floor_on_a_decelerating_ball() -> None:
+    # x = v t - a t^2: the paper's line through the first 12 BEHIs overshoots the impact by
+    # exactly what a least-squares line through those labels extrapolates; the labels on the
+    # drag clock would need the drag model, so only the line is checked here.
+    samples = _line_shots()
+    v = np.array([0.5, -0.3, 0.1])[samples.shot]
+    samples.x_m = v * samples.t_s - 0.5 * v * samples.t_s**2
+    samples.impact_x_m = np.array([0.5, -0.3, 0.1]) * (
+        samples.impact_t_s - 0.5 * samples.impact_t_s**2
+    )
+    labels = label_predictions(samples)
+    np.testing.assert_array_equal(labels.x_m, samples.x_m)
+    np.testing.assert_array_equal(labels.ttc_s, samples.ttc_s)
+    metrics = evaluate(load_config(), samples, labels)
+    expected = []
+    for shot in range(3):
+        index = np.flatnonzero(samples.shot == shot)[:12]
+        slope, intercept = np.polyfit(samples.t_s[index], samples.x_m[index], 1)
+        line_x = intercept + slope * samples.impact_t_s[shot]
+        expected.append(abs(line_x - samples.impact_x_m[shot]) * 1e3)
+    assert min(expected) > 1.0  # the floor is real: several mm for the fastest shot
+    np.testing.assert_allclose(metrics.impact_mm, expected, rtol=1e-6)
+    np.testing.assert_allclose(metrics.collision_ms, 0.0, atol=1e-9)
+
+
 def test_eval_command_writes_the_report(
     tmp_path: Path, tiny_onnx: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -77,6 +102,10 @@ def test_eval_command_writes_the_report(
         "impact_window = 0",
     ):
         assert section in report
+    # The labels' own row, once per set of shots: exact labels of straight-line shots.
+    floor = [line for line in report.splitlines() if line.startswith("| true x and TTC (test.npz)")]
+    assert len(floor) == 4  # one per trigger mode
+    assert "| hardware | 0.0 +- 0.0" in "\n".join(floor)
     assert (tmp_path / "report-1-behi-predictions.png").stat().st_size > 10_000
     capsys.readouterr()
     assert (

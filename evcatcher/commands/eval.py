@@ -5,8 +5,9 @@
 
 Writes a markdown report: the four metrics per model beside the paper's numbers, the
 uncertainty ablation (weighted vs equal weights) and the trigger-mode table (hardware,
-network TTC, confidence, deadline), and next to it PNG plots: predictions with their uncertainty
-circles over time for a few shots, and error histograms.
+network TTC, confidence, deadline), the motion-model table (with the labels themselves as a
+row: what the estimator leaves with perfect perception), and next to it PNG plots:
+predictions with their uncertainty circles over time for a few shots, and error histograms.
 """
 
 from __future__ import annotations
@@ -132,6 +133,30 @@ def _motion_rows(
     return rows
 
 
+def _floor_rows(
+    base: RigConfig,
+    samples: SampleSet,
+    path: Path,
+    done: set[tuple[bytes, bytes, bytes]],
+    *,
+    move_s: Callable[[float], float],
+) -> list[str]:
+    """The motion-model rows of the labels themselves, once per set of shots (`done`)."""
+    from evcatcher.evaluate import label_predictions
+
+    shots = (samples.impact_x_m.tobytes(), samples.impact_t_s.tobytes(), samples.t_s.tobytes())
+    if shots in done:
+        return []
+    done.add(shots)
+    return _motion_rows(
+        base,
+        samples,
+        label_predictions(samples),
+        name=f"true x and TTC ({path.name})",
+        move_s=move_s,
+    )
+
+
 def run(args: argparse.Namespace) -> int:
     from evcatcher.evaluate import evaluate, predict_all
     from services.infer.runtime import load_predictor
@@ -159,6 +184,7 @@ def run(args: argparse.Namespace) -> int:
     motion_rows: list[str] = []
     trigger_rows: list[str] = []
     images: list[str] = []
+    floors_done: set[tuple[bytes, bytes, bytes]] = set()  # shots whose label rows are written
     for model_path, samples_path in zip(args.model, args.samples, strict=True):
         samples = load_sampleset(samples_path)
         predictor = load_predictor(
@@ -199,6 +225,7 @@ def run(args: argparse.Namespace) -> int:
             )
         )
         motion_rows += _motion_rows(base, samples, predictions, name=name, move_s=move_s)
+        motion_rows += _floor_rows(base, samples, Path(samples_path), floors_done, move_s=move_s)
         for mode in TRIGGER_MODES:
             metrics = per_mode[(mode, True)]
             commit = f"{np.median(metrics.commit_ms):.0f}" if metrics.commit_ms.size else "-"
@@ -223,6 +250,10 @@ def run(args: argparse.Namespace) -> int:
     ]
     lines += [
         "## Motion model (impact location, mm): the paper's line in time, or on the drag clock",
+        "",
+        "Rows `true x and TTC` feed the labels of each set of shots through the same estimator"
+        " (one sigma for all): what the motion model and the trigger cost with perfect"
+        " perception (a model's own bias can push it either way).",
         "",
         '| model | mode | line (`estimate.motion_model = "line"`) | drag (ours) |',
         "|---|---|---|---|",

@@ -1,0 +1,50 @@
+#!/bin/bash
+# BEHI against the event volume with the paper's network flags (docs/results.md, "The paper's
+# protocol"): the light network as the paper's head sees it (no time since the input
+# began, no coordinate channels, TTC predicted directly), the paper's one-channel BEHI since
+# the trigger, cosine schedule, last epoch, on 800 training shots x 30 inputs, in
+# two launchers: our spread of speeds (7-13 m/s, the first 800 of the shipped model's shots and
+# its validation and test shots) and a narrow band (12-13 m/s, "the paper's launcher
+# probably shot a narrow band of speeds", SYSTEM.md; 800 + 60 + 60 shots generated here).
+# 10 epochs for the spread, 6 for the narrow band (so that both fit one session here).
+# About 2.5 hours on 2 CPU cores (measured, runs/v11); each volume training set takes 15.7 GB of memory, so the two
+# volumes train one after the other, beside the BEHIs.
+#   bash models/baselines-paper.sh [OUT]   (default runs/baselines-paper)
+set -eu
+cd "$(dirname "$0")/.."
+E=.venv/bin/evcatcher
+D=${MODEL_DATA:-runs/model}
+B=${1:-runs/baselines-paper}
+mkdir -p "$B"
+[ -f "$D/train/manifest.json" ] || make model-data
+NARROW="--set launcher.speed_min_mps=12 --set launcher.speed_max_mps=13"
+generate() {  # name, shots, seed
+  [ -f "$B/$1/manifest.json" ] || $E dataset generate "$B/$1" --shots "$2" --seed "$3" $NARROW --force
+}
+generate ntrain 800 5000
+generate nval 60 5100
+generate ntest 60 5200
+samples() {  # regime (spread|narrow), train, val, test datasets, representation, extra settings
+  local r=$1 train=$2 val=$3 test=$4 rep=$5
+  shift 5
+  [ -f "$B/train_${r}_$rep.npz" ] || $E dataset samples "$train" "$B/train_${r}_$rep.npz" --representation "$rep" --shots 0:800 "$@"
+  [ -f "$B/val_${r}_$rep.npz" ] || $E dataset samples "$val" "$B/val_${r}_$rep.npz" --representation "$rep" "$@"
+  [ -f "$B/test_${r}_$rep.npz" ] || $E dataset samples "$test" "$B/test_${r}_$rep.npz" --representation "$rep" --count 60 "$@"
+}
+for rep in behi volume; do
+  extra=()
+  [ "$rep" = behi ] && extra=(--set behi.recent_s=0)
+  samples spread "$D/train" "$D/val" "$D/test" $rep "${extra[@]}"
+  samples narrow "$B/ntrain" "$B/nval" "$B/ntest" $rep "${extra[@]}"
+done
+FLAGS="--lr 3e-4 --lr-schedule cosine --batch 32 --seed 0 --threads 1 --variant light --no-progress"
+train() {  # name, epochs
+  [ -f "$B/$1.pt" ] || $E train --samples "$B/train_$1.npz" --val "$B/val_$1.npz" --out "$B/$1.pt" --epochs "$2" $FLAGS
+}
+( train spread_volume 10; train narrow_volume 6 ) &
+( train spread_behi 10; train narrow_behi 6 ) &
+wait
+for r in spread narrow; do
+  $E eval --threads 2 --model "$B/${r}_behi.pt" --samples "$B/test_${r}_behi.npz" \
+    --model "$B/${r}_volume.pt" --samples "$B/test_${r}_volume.npz" --out "$B/report-$r.md"
+done

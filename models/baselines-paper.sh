@@ -9,21 +9,25 @@
 # 10 epochs for the spread, 6 for the narrow band (so that both fit one session here).
 # About 2.5 hours on 2 CPU cores (measured, runs/v11); each volume training set takes 15.7 GB of memory, so the two
 # volumes train one after the other, beside the BEHIs.
-#   bash models/baselines-paper.sh [OUT]   (default runs/baselines-paper)
+# VARIANT=paper trains the paper-size network instead (370,947 parameters for one channel,
+# about 10x the light network's cost per step); REGIMES=narrow trains the narrow band only
+# (no need for the shipped model's 4,800-shot data set). The eighth session's run:
+# VARIANT=paper REGIMES=narrow, about 1.5 hours on 2 cores (docs/results.md).
+#   [VARIANT=light|paper] [REGIMES="spread narrow"] bash models/baselines-paper.sh [OUT]
+#   (default OUT runs/baselines-paper)
 set -eu
 cd "$(dirname "$0")/.."
 E=.venv/bin/evcatcher
 D=${MODEL_DATA:-runs/model}
 B=${1:-runs/baselines-paper}
+VARIANT=${VARIANT:-light}
+REGIMES=${REGIMES:-spread narrow}
 mkdir -p "$B"
-[ -f "$D/train/manifest.json" ] || make model-data
+case " $REGIMES " in *" spread "*) [ -f "$D/train/manifest.json" ] || make model-data ;; esac
 NARROW="--set launcher.speed_min_mps=12 --set launcher.speed_max_mps=13"
 generate() {  # name, shots, seed
   [ -f "$B/$1/manifest.json" ] || $E dataset generate "$B/$1" --shots "$2" --seed "$3" $NARROW --force
 }
-generate ntrain 800 5000
-generate nval 60 5100
-generate ntest 60 5200
 samples() {  # regime (spread|narrow), train, val, test datasets, representation, extra settings
   local r=$1 train=$2 val=$3 test=$4 rep=$5
   shift 5
@@ -31,20 +35,27 @@ samples() {  # regime (spread|narrow), train, val, test datasets, representation
   [ -f "$B/val_${r}_$rep.npz" ] || $E dataset samples "$val" "$B/val_${r}_$rep.npz" --representation "$rep" "$@"
   [ -f "$B/test_${r}_$rep.npz" ] || $E dataset samples "$test" "$B/test_${r}_$rep.npz" --representation "$rep" --count 60 "$@"
 }
+has() { case " $REGIMES " in *" $1 "*) return 0 ;; esac; return 1; }
+if has narrow; then
+  generate ntrain 800 5000
+  generate nval 60 5100
+  generate ntest 60 5200
+fi
 for rep in behi volume; do
   extra=()
   [ "$rep" = behi ] && extra=(--set behi.recent_s=0)
-  samples spread "$D/train" "$D/val" "$D/test" $rep "${extra[@]}"
-  samples narrow "$B/ntrain" "$B/nval" "$B/ntest" $rep "${extra[@]}"
+  has spread && samples spread "$D/train" "$D/val" "$D/test" $rep "${extra[@]}"
+  has narrow && samples narrow "$B/ntrain" "$B/nval" "$B/ntest" $rep "${extra[@]}"
 done
-FLAGS="--lr 3e-4 --lr-schedule cosine --batch 32 --seed 0 --threads 1 --variant light --no-progress"
+FLAGS="--lr 3e-4 --lr-schedule cosine --batch 32 --seed 0 --threads 1 --variant $VARIANT --no-progress"
 train() {  # name, epochs
   [ -f "$B/$1.pt" ] || $E train --samples "$B/train_$1.npz" --val "$B/val_$1.npz" --out "$B/$1.pt" --epochs "$2" $FLAGS
 }
-( train spread_volume 10; train narrow_volume 6 ) &
-( train spread_behi 10; train narrow_behi 6 ) &
+epochs() { [ "$1" = spread ] && echo 10 || echo 6; }
+( for r in $REGIMES; do train "${r}_volume" "$(epochs "$r")"; done ) &
+( for r in $REGIMES; do train "${r}_behi" "$(epochs "$r")"; done ) &
 wait
-for r in spread narrow; do
+for r in $REGIMES; do
   $E eval --threads 2 --model "$B/${r}_behi.pt" --samples "$B/test_${r}_behi.npz" \
     --model "$B/${r}_volume.pt" --samples "$B/test_${r}_volume.npz" --out "$B/report-$r.md"
 done

@@ -10,7 +10,7 @@
 # About 2.5 hours on 2 CPU cores (measured, runs/v11); each volume training set takes 15.7 GB of memory, so the two
 # volumes train one after the other, beside the BEHIs.
 # VARIANT=paper trains the paper-size network instead (370,947 parameters for one channel,
-# about 10x the light network's cost per step); REGIMES=narrow trains the narrow band only
+# 5-10x the light network's cost per training step); REGIMES=narrow trains the narrow band only
 # (no need for the shipped model's 4,800-shot data set). The eighth session's run:
 # VARIANT=paper REGIMES=narrow, about 1.5 hours on 2 cores (docs/results.md).
 #   [VARIANT=light|paper] [REGIMES="spread narrow"] bash models/baselines-paper.sh [OUT]

@@ -5,9 +5,10 @@ convolutions with bias, each followed by BatchNorm and ReLU, channels in -> 64 -
 128 -> 128, a global average pool and Linear(128 -> 3): 370,947 parameters for one input
 channel. The paper's text says "64 channels" per layer, which gives 112,131 parameters;
 the printed total is what we reproduce. The "light" variant keeps the layout with
-16 -> 32 -> 64 -> 64 channels (60,771 parameters): measured on a 2-core CPU (bench/
-bench_infer.py) it trains about 10x faster per step at 250 px and 35x at 128 px, which is
-what makes tens of epochs over a few thousand samples fit in minutes.
+16 -> 32 -> 64 -> 64 channels (60,771 parameters): on one thread of this 2-core CPU a
+training step at 128 px is 5-10x cheaper (bench/bench_infer.py; batch 16: 66 against 316 ms,
+batch 32: 89 against 844 ms), and a whole epoch of 24,000 BEHIs takes 160-280 s against
+610-800 s (docs/results.md), which is what makes tens of epochs fit in an hour.
 
 Scaling: the head predicts order-one numbers, x / x_scale_m, softplus^-1 of sigma / x_scale_m
 and ttc / ttc_scale_s (0.4 m and 0.4 s by default: the rail's half range and a typical

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from typing import Any
 
@@ -82,3 +83,50 @@ def test_one_absurd_time_costs_no_later_shot_its_precision() -> None:
     assert command.target_x_m == pytest.approx(0.01 + 0.5 * 0.3, abs=1e-6)
     assert command.target_x_m == pytest.approx(reference.target_x_m, abs=1e-9)
     assert command.issued_us == reference.issued_us
+
+
+def test_a_late_prediction_of_a_finished_shot_does_not_reopen_it() -> None:
+    # network_ttc commits on predictions alone. Shot 1 commits; a forged trigger (shot 2,
+    # stamped far ahead) opens a shot the next tick gives up; then a straggler of shot 1
+    # arrives late (another key, so out of order). It must not reopen shot 1: were it open,
+    # every prediction of the next untriggered shot would be dropped as an older shot's.
+    config = RigConfig()
+    config = config.model_copy(
+        update={"estimate": config.estimate.model_copy(update={"mode": "network_ttc"})}
+    )
+    runtime = FakeRuntime(config)
+    service = EstimateService(runtime, rail_table=None)  # type: ignore[arg-type]
+    now_us = time.time_ns() // 1000
+    _shot(runtime, 1, now_us)
+    runtime.handlers[runtime.keys.shot_start](
+        ShotStart(shot_id=2, trigger_us=now_us + 3600 * 10**6, source="sim", wall_ns=0)
+    )
+    service.tick()  # gives the forged shot up
+    assert [m.shot_id for m in runtime.sent if isinstance(m, RailCommand)] == [1, 2]
+    straggler = Prediction(
+        shot_id=1,
+        index=11,
+        t_us=now_us + 120_000,
+        elapsed_s=0.12,
+        x_m=0.07,
+        sigma_m=0.01,
+        ttc_s=0.18,
+    )
+    runtime.handlers[runtime.keys.prediction](straggler)
+    assert service.policy.state == "idle"
+    # The next shot, with no trigger seen, still commits on its own predictions.
+    later_us = now_us + 500_000
+    for index in range(12):
+        t_us = later_us + (index + 1) * 10_000
+        runtime.handlers[runtime.keys.prediction](
+            Prediction(
+                shot_id=3,
+                index=index,
+                t_us=t_us,
+                elapsed_s=(index + 1) * 0.01,
+                x_m=0.01 + 0.5 * (t_us - later_us) / 1e6,
+                sigma_m=0.01,
+                ttc_s=0.3 - (index + 1) * 0.01,
+            )
+        )
+    assert [m.shot_id for m in runtime.sent if isinstance(m, RailCommand)] == [1, 2, 3]

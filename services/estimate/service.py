@@ -19,6 +19,7 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 
 import numpy as np
 
@@ -38,6 +39,10 @@ from shared.session import now_ns, wait_for_liveliness
 from shared.wire import WireError, decode
 
 log = logging.getLogger("evcatcher.estimate")
+
+# How many finished (committed or given-up) shot ids are remembered, so that a late
+# prediction of one cannot reopen it once another shot has come and gone.
+FINISHED_SHOTS_KEPT = 64
 
 
 class RailTableError(EvcatcherError):
@@ -88,6 +93,9 @@ class EstimateService:
         self._last_input_s = 0.0
         # The latest shot given up: its late predictions must not reopen it.
         self._given_up = -1
+        # The latest shots committed or given up: a late prediction of one (it travels on
+        # another key than the next trigger, so it can come after it) must not reopen it.
+        self._finished: deque[int] = deque(maxlen=FINISHED_SHOTS_KEPT)
         self._sender = f"estimate/{runtime.host}"
         self._next_heartbeat_s = 0.0
         self._estimate_pub = runtime.publisher(keys.estimate, express=False)
@@ -124,6 +132,8 @@ class EstimateService:
             if message.shot_id == self._given_up:
                 return  # a straggler of a shot already given up
             if message.shot_id != self._shot_id:
+                if message.shot_id in self._finished:
+                    return  # a straggler of an earlier shot, already finished
                 # A shot we saw no trigger for (only the hardware mode needs one).
                 if self.policy.state == "open" and self._shot_id >= 0:
                     return  # a straggler from an older shot
@@ -185,6 +195,7 @@ class EstimateService:
         x_m = float(np.clip(decision.target_x_m, -10, 10))
         reason = f"{decision.reason}: {decision.n_predictions} predictions, std {decision.x_std_m * 1e3:.1f} mm"
         self._publish_estimate(committed=True, reason=reason, stamps=stamps)
+        self._finished.append(self._shot_id)
         command_ns = now_ns()
         self._command_pub.put(
             RailCommand(
@@ -205,6 +216,7 @@ class EstimateService:
         kind = self.runtime.config.actuate.safe_action
         self.policy.reset()
         self._given_up = self._shot_id
+        self._finished.append(self._shot_id)
         command_ns = now_ns()
         self._command_pub.put(
             RailCommand(

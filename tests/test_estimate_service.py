@@ -45,10 +45,8 @@ class FakeRuntime:
         pass
 
 
-def _shot(runtime: FakeRuntime, shot_id: int, trigger_us: int) -> RailCommand:
-    runtime.handlers[runtime.keys.shot_start](
-        ShotStart(shot_id=shot_id, trigger_us=trigger_us, source="sim", wall_ns=0)
-    )
+def _predict(runtime: FakeRuntime, shot_id: int, trigger_us: int) -> None:
+    """The 12 predictions of a straight shot x = 0.01 + 0.5 t (t since trigger_us)."""
     for index in range(12):
         t_us = trigger_us + (index + 1) * 10_000
         runtime.handlers[runtime.keys.prediction](
@@ -62,6 +60,13 @@ def _shot(runtime: FakeRuntime, shot_id: int, trigger_us: int) -> RailCommand:
                 ttc_s=0.3 - (index + 1) * 0.01,
             )
         )
+
+
+def _shot(runtime: FakeRuntime, shot_id: int, trigger_us: int) -> RailCommand:
+    runtime.handlers[runtime.keys.shot_start](
+        ShotStart(shot_id=shot_id, trigger_us=trigger_us, source="sim", wall_ns=0)
+    )
+    _predict(runtime, shot_id, trigger_us)
     commands = [m for m in runtime.sent if isinstance(m, RailCommand) and m.shot_id == shot_id]
     assert len(commands) == 1
     return commands[0]
@@ -115,18 +120,5 @@ def test_a_late_prediction_of_a_finished_shot_does_not_reopen_it() -> None:
     runtime.handlers[runtime.keys.prediction](straggler)
     assert service.policy.state == "idle"
     # The next shot, with no trigger seen, still commits on its own predictions.
-    later_us = now_us + 500_000
-    for index in range(12):
-        t_us = later_us + (index + 1) * 10_000
-        runtime.handlers[runtime.keys.prediction](
-            Prediction(
-                shot_id=3,
-                index=index,
-                t_us=t_us,
-                elapsed_s=(index + 1) * 0.01,
-                x_m=0.01 + 0.5 * (t_us - later_us) / 1e6,
-                sigma_m=0.01,
-                ttc_s=0.3 - (index + 1) * 0.01,
-            )
-        )
+    _predict(runtime, 3, now_us + 500_000)
     assert [m.shot_id for m in runtime.sent if isinstance(m, RailCommand)] == [1, 2, 3]

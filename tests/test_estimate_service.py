@@ -11,7 +11,7 @@ import pytest
 from services.estimate.service import EstimateService
 from shared.config import RigConfig
 from shared.keys import Keys
-from shared.messages import Prediction, RailCommand, ShotStart
+from shared.messages import Estimate, Prediction, RailCommand, ShotStart
 
 
 class _Publisher:
@@ -103,6 +103,9 @@ def test_a_late_prediction_of_a_finished_shot_does_not_reopen_it() -> None:
     service = EstimateService(runtime, rail_table=None)  # type: ignore[arg-type]
     now_us = time.time_ns() // 1000
     _shot(runtime, 1, now_us)
+    # It commits at the 9th prediction (TTC 0.21 s); the three after it publish nothing more,
+    # so the dashboard's last estimate of the shot is the committed one.
+    assert [m.committed for m in runtime.sent if isinstance(m, Estimate)][-1]
     runtime.handlers[runtime.keys.shot_start](
         ShotStart(shot_id=2, trigger_us=now_us + 3600 * 10**6, source="sim", wall_ns=0)
     )
@@ -122,3 +125,9 @@ def test_a_late_prediction_of_a_finished_shot_does_not_reopen_it() -> None:
     # The next shot, with no trigger seen, still commits on its own predictions.
     _predict(runtime, 3, now_us + 500_000)
     assert [m.shot_id for m in runtime.sent if isinstance(m, RailCommand)] == [1, 2, 3]
+    # A restarted sensor counts its shots from the start again: a trigger makes an id live.
+    runtime.handlers[runtime.keys.shot_start](
+        ShotStart(shot_id=3, trigger_us=now_us + 1_000_000, source="sim", wall_ns=0)
+    )
+    _predict(runtime, 3, now_us + 1_000_000)
+    assert [m.shot_id for m in runtime.sent if isinstance(m, RailCommand)] == [1, 2, 3, 3]

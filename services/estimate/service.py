@@ -91,10 +91,9 @@ class EstimateService:
         self._last_stamps = Stamps()
         # Monotonic time of the open shot's latest input (its trigger or a prediction).
         self._last_input_s = 0.0
-        # The latest shot given up: its late predictions must not reopen it.
-        self._given_up = -1
-        # The latest shots committed or given up: a late prediction of one (it travels on
-        # another key than the next trigger, so it can come after it) must not reopen it.
+        # The latest shots committed or given up: their late predictions are dropped, so none
+        # reopens its shot (a prediction travels on another key than the next trigger, so it
+        # can come after it) or republishes its estimate as running.
         self._finished: deque[int] = deque(maxlen=FINISHED_SHOTS_KEPT)
         self._sender = f"estimate/{runtime.host}"
         self._next_heartbeat_s = 0.0
@@ -123,17 +122,17 @@ class EstimateService:
     def on_shot_start(self, start: ShotStart) -> None:
         with self._lock:
             self._shot_id = start.shot_id
+            while start.shot_id in self._finished:  # its id comes round again: a new sensor run
+                self._finished.remove(start.shot_id)
             self._last_input_s = time.monotonic()
             self._base_us = start.trigger_us  # a trigger opens a new shot: rebase on it
             self.policy.on_trigger(self._seconds(start.trigger_us))
 
     def on_prediction(self, message: PredictionMessage) -> None:
         with self._lock:
-            if message.shot_id == self._given_up:
-                return  # a straggler of a shot already given up
+            if message.shot_id in self._finished:
+                return  # a straggler of a shot already committed or given up
             if message.shot_id != self._shot_id:
-                if message.shot_id in self._finished:
-                    return  # a straggler of an earlier shot, already finished
                 # A shot we saw no trigger for (only the hardware mode needs one).
                 if self.policy.state == "open" and self._shot_id >= 0:
                     return  # a straggler from an older shot
@@ -215,7 +214,6 @@ class EstimateService:
         """Under the lock: drop the open shot with a safe command that says why."""
         kind = self.runtime.config.actuate.safe_action
         self.policy.reset()
-        self._given_up = self._shot_id
         self._finished.append(self._shot_id)
         command_ns = now_ns()
         self._command_pub.put(

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Callable
 from typing import Any
@@ -11,7 +12,7 @@ import pytest
 from services.estimate.service import EstimateService
 from shared.config import RigConfig
 from shared.keys import Keys
-from shared.messages import Estimate, Prediction, RailCommand, ShotStart
+from shared.messages import Estimate, Heartbeat, Prediction, RailCommand, ShotStart
 from shared.topology import Topic
 from shared.wire import Message
 
@@ -33,6 +34,7 @@ class FakeRuntime:
         self.host = "local"
         self.sent: list[Any] = []
         self.handlers: dict[str, Callable[[Any], None]] = {}
+        self.stop_event = threading.Event()
 
     def publisher(self, topic: Topic[Message]) -> _Publisher:
         return _Publisher(self.sent)
@@ -133,3 +135,62 @@ def test_a_late_prediction_of_a_finished_shot_does_not_reopen_it() -> None:
     )
     _predict(runtime, 3, now_us + 1_000_000)
     assert [m.shot_id for m in runtime.sent if isinstance(m, RailCommand)] == [1, 2, 3, 3]
+
+
+def _wait_for(condition: Callable[[], bool], timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if condition():
+            return True
+        time.sleep(0.01)
+    return condition()
+
+
+def test_the_timer_thread_gives_a_quiet_shot_up_and_beats_without_polling() -> None:
+    # Nothing calls tick(): the timer thread alone sends the heartbeats and gives up a shot
+    # whose predictions stopped, and it wakes only for those, not every few milliseconds.
+    runtime = FakeRuntime(RigConfig())
+    service = EstimateService(runtime, rail_table=None)  # type: ignore[arg-type]
+    ticks: list[float] = []
+    on_tick = service.policy.on_tick
+
+    def counted(now_s: float) -> Any:
+        ticks.append(now_s)
+        return on_tick(now_s)
+
+    service.policy.on_tick = counted  # type: ignore[method-assign]
+    thread = service.start_timers()
+    try:
+        now_us = time.time_ns() // 1000
+        runtime.handlers[runtime.keys.shot_start](
+            ShotStart(shot_id=7, trigger_us=now_us, source="sim", wall_ns=0)
+        )
+        runtime.handlers[runtime.keys.prediction](
+            Prediction(
+                shot_id=7,
+                index=0,
+                t_us=now_us + 10_000,
+                elapsed_s=0.01,
+                x_m=0.0,
+                sigma_m=0.01,
+                ttc_s=0.3,
+            )
+        )
+        started = time.monotonic()
+        assert _wait_for(lambda: any(isinstance(m, RailCommand) for m in runtime.sent), 2.0)
+        waited_s = time.monotonic() - started
+        (command,) = [m for m in runtime.sent if isinstance(m, RailCommand)]
+        assert command.shot_id == 7
+        assert command.kind == runtime.config.actuate.safe_action
+        assert "no prediction" in command.reason
+        # Given up one prediction timeout (0.3 s) after the last input, not much later.
+        assert waited_s < runtime.config.estimate.prediction_timeout_s + 0.25
+        time.sleep(0.3)
+        beats = [m for m in runtime.sent if isinstance(m, Heartbeat)]
+        assert len(beats) >= 4  # every 0.1 s
+    finally:
+        runtime.stop_event.set()
+        thread.join(timeout=2.0)
+    assert not thread.is_alive()
+    # About one wake per heartbeat plus the timeout: a 5 ms poll would have ticked ~120 times.
+    assert len(ticks) < 30, len(ticks)

@@ -339,3 +339,43 @@ def test_hardware_needs_two_behis() -> None:
     config = parse_config({"behi": {"count": 1}})
     with pytest.raises(ConfigError, match=r"behi\.count is 1"):
         make_policy(config)
+
+
+def test_next_due_is_the_deadline_or_the_earliest_timeout_and_ticking_then_ends_the_shot() -> None:
+    config = parse_config({"estimate": {"mode": "deadline", "margin_s": 0.02}})
+    policy = make_policy(config, rail_move_s=_rail_move_s)
+    assert policy.next_due_s() is None  # no shot open: nothing to wake for
+    policy.on_trigger(TRIGGER_S, received_s=TRIGGER_S)
+    settings = config.estimate
+    # Before any estimate only the timeouts are due; the quiet one comes first.
+    assert policy.next_due_s() == pytest.approx(TRIGGER_S + settings.prediction_timeout_s)
+    preds = _stream(8, sigma_m=0.002, seed=1)
+    for pred in preds:
+        assert policy.on_prediction(pred) is None
+    assert isinstance(policy, ConfidencePolicy)
+    assert policy.deadline_s is not None
+    due = policy.next_due_s()
+    assert due == pytest.approx(
+        min(policy.deadline_s, preds[-1].t_s + settings.prediction_timeout_s)
+    )
+    assert due == pytest.approx(policy.deadline_s)  # the deadline, before the quiet timeout
+    # Nothing is due just before it; a tick at it commits.
+    assert policy.on_tick(due - 1e-4) is None
+    decision = policy.on_tick(due)
+    assert isinstance(decision, Decision)
+    assert decision.reason == "deadline"
+    assert policy.next_due_s() is None
+
+
+def test_next_due_of_a_quiet_shot_gives_it_up_when_ticked_just_after() -> None:
+    config = parse_config({"estimate": {"mode": "hardware"}})
+    policy = make_policy(config)
+    policy.on_trigger(TRIGGER_S, received_s=TRIGGER_S)
+    pred = _stream(1, sigma_m=0.01)[0]
+    policy.on_prediction(pred, received_s=pred.t_s)
+    due = policy.next_due_s()
+    assert due == pytest.approx(pred.t_s + config.estimate.prediction_timeout_s)
+    assert policy.on_tick(due - 1e-3) is None
+    outcome = policy.on_tick(due + 1e-4)
+    assert isinstance(outcome, GiveUp)
+    assert "no prediction" in outcome.reason

@@ -163,6 +163,7 @@ class TriggerPolicy(Protocol):
         self, pred: PredictionLike, *, received_s: float | None = None
     ) -> Outcome: ...
     def on_tick(self, now_s: float) -> Outcome: ...
+    def next_due_s(self) -> float | None: ...
     def reset(self) -> None: ...
     @property
     def origin_s(self) -> float: ...
@@ -332,6 +333,24 @@ class ShotPolicy(ABC):
                     f"({0 if current is None else current.n} usable)"
                 )
         return self._outcome(decision)
+
+    def next_due_s(self) -> float | None:
+        """The earliest time by the caller's clock at which `on_tick` may end the open shot
+        (its timeout, its prediction timeout, the mode's own deadline); None with no shot
+        open. The caller need not tick before it: nothing ticks due until then, except a shot
+        opened more than `timeout_s` ahead, which the next tick gives up whenever it comes."""
+        if self._state != "open":
+            return None
+        due_s = min(
+            self._origin_s + self._settings.timeout_s,
+            self._last_input_s + self._settings.prediction_timeout_s,
+        )
+        own_s = self._due_s()
+        return due_s if own_s is None else min(due_s, own_s)
+
+    def _due_s(self) -> float | None:
+        """When the mode's own clock (a deadline) may commit the open shot; None: never."""
+        return None
 
     def _outcome(self, decision: Decision | None) -> Outcome:
         """The call's outcome: its Decision, else the give-up it ended the shot with."""
@@ -556,6 +575,9 @@ class ConfidencePolicy(ShotPolicy):
 
     def _after_tick(self, now_s: float) -> Decision | None:
         return self._at_deadline(now_s)
+
+    def _due_s(self) -> float | None:
+        return None if self._latest is None else self._deadline_s
 
     def _at_deadline(self, now_s: float) -> Decision | None:
         if self._latest is None or self._deadline_s is None or now_s < self._deadline_s:

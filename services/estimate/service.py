@@ -15,6 +15,10 @@ given up with a safe command (`actuate.safe_action`: hold or centre) that says w
 warning in the log; a shot the network saw no ball in says "no ball seen". So is a decision
 that comes after its own estimated impact (`estimate.drop_late_decisions`).
 
+Time: nothing polls. A timer thread sleeps until the next thing due (a heartbeat, the
+policy's `next_due_s`: a deadline or a timeout) and is woken early only when a trigger or a
+prediction brings that time forward, so a prediction costs one callback and no thread switch.
+
 Clocks: messages carry rig-clock microseconds; the policy works in seconds since the current
 shot's base (`ShotClock`), converted once, as each message or tick comes in.
 """
@@ -50,6 +54,11 @@ from shared.session import now_ns, wait_for_liveliness
 from shared.wire import WireError, decode
 
 log = logging.getLogger("evcatcher.estimate")
+
+# The timer wakes this long after a due time (the policy's timeouts are strict: a tick exactly
+# on one finds nothing due), and sleeps at most this long between looks at the stop event.
+DUE_SLACK_S = 2e-4
+MAX_SLEEP_S = 0.25
 
 # How many finished (committed or given-up) shot ids are remembered, so that a late
 # prediction of one cannot reopen it once another shot has come and gone.
@@ -125,6 +134,9 @@ class EstimateService:
         self.policy: TriggerPolicy = make_policy(runtime.config, rail_move_s=move_s)
         self.mode = runtime.config.estimate.mode
         self._lock = threading.Lock()
+        # Wakes the timer thread early (on the same lock); _wake_us is when it means to wake.
+        self._wake = threading.Condition(self._lock)
+        self._wake_us: int | None = None
         self._shot_id = -1
         self._clock = ShotClock()
         self._last_stamps = Stamps()
@@ -147,6 +159,7 @@ class EstimateService:
                 self._finished.remove(start.shot_id)
             self._clock.base_us = start.trigger_us  # a trigger opens a new shot: rebase on it
             self.policy.on_trigger(0.0, received_s=self._clock.now_s())
+            self._reschedule()
 
     def on_prediction(self, message: PredictionMessage) -> None:
         with self._lock:
@@ -173,8 +186,22 @@ class EstimateService:
             )
             if outcome is None:
                 self._publish_estimate(committed=False, reason="running", stamps=message.stamps)
+                self._reschedule()
             else:
                 self._act(outcome)
+
+    def _due_us(self) -> int | None:
+        """Under the lock: when the open shot next needs a tick (rig clock, us), or None."""
+        due_s = self.policy.next_due_s()
+        if due_s is None or not math.isfinite(due_s) or self._clock.base_us is None:
+            return None
+        return self._clock.micros(due_s + DUE_SLACK_S)
+
+    def _reschedule(self) -> None:
+        """Under the lock: wake the timer if the shot is now due before it means to wake."""
+        due_us = self._due_us()
+        if due_us is not None and (self._wake_us is None or due_us < self._wake_us):
+            self._wake.notify()
 
     def _act(self, outcome: Decision | GiveUp) -> None:
         """Under the lock: carry out the policy's outcome for the open shot."""
@@ -260,13 +287,45 @@ class EstimateService:
         self._heartbeat_pub.put(Heartbeat(sender=self._sender, wall_ns=now_ns()))
 
     def tick(self) -> None:
-        self._heartbeat()
+        """One look at the clock: the heartbeat if due, and the policy's deadlines and
+        timeouts."""
         with self._lock:
-            if self._clock.base_us is None:
-                return
-            outcome: Outcome = self.policy.on_tick(self._clock.now_s())
-            if outcome is not None:
-                self._act(outcome)
+            self._tick()
+
+    def _tick(self) -> None:
+        self._heartbeat()
+        if self._clock.base_us is None:
+            return
+        outcome: Outcome = self.policy.on_tick(self._clock.now_s())
+        if outcome is not None:
+            self._act(outcome)
+
+    def run_timers(self, stop: threading.Event) -> None:
+        """Tick whenever something is due, until `stop` is set (the timer thread's body)."""
+        with self._lock:
+            while not stop.is_set():
+                try:
+                    self._tick()
+                except Exception:
+                    if not stop.is_set():  # else: the session closed under the last tick
+                        log.exception("the timer failed; stopping the service")
+                        stop.set()  # no heartbeat follows: the actuator's watchdog holds
+                    return
+                now_us = now_ns() // 1000
+                wake_us = now_us + round(MAX_SLEEP_S * 1e6)
+                beat_us = now_us + round((self._next_heartbeat_s - time.monotonic()) * 1e6)
+                due_us = self._due_us()
+                wake_us = min(wake_us, beat_us, wake_us if due_us is None else due_us)
+                self._wake_us = wake_us
+                self._wake.wait(max((wake_us - now_us) / 1e6, DUE_SLACK_S))
+                self._wake_us = None
+
+    def start_timers(self) -> threading.Thread:
+        """Start the timer thread; it ends with the runtime's stop event."""
+        stop = self.runtime.stop_event
+        thread = threading.Thread(target=self.run_timers, args=(stop,), name="timers", daemon=True)
+        thread.start()
+        return thread
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -278,7 +337,8 @@ def main(argv: list[str] | None = None) -> int:
     if config.estimate.mode in RAIL_DEADLINE_MODES:
         table = fetch_rail_table(runtime, timeout_s=30.0)
     service = EstimateService(runtime, rail_table=table)
-    runtime.serve(tick=service.tick, tick_s=0.005)
+    service.start_timers()
+    runtime.serve(tick_s=0.05)
     return 0
 
 

@@ -1,9 +1,10 @@
 """The infer process: BEHIs in, one prediction per BEHI out, as soon as each arrives.
 
 Every BEHI is inferred while the next one accumulates (streaming), so a decision comes one
-inference after its window closed. A worker thread drains whatever has queued up and runs it
-as one batch: one BEHI at a time while inference keeps up, small batches when it falls behind
-(a slow laptop, a cold start), never an unbounded backlog.
+inference after its window closed. While inference keeps up, a BEHI is inferred right in the
+callback that received it: no queue, no thread to wake. One that arrives while another is being
+inferred is queued, and a worker thread drains whatever has queued up as one batch (a slow
+laptop, a cold start), never an unbounded backlog.
 """
 
 from __future__ import annotations
@@ -66,7 +67,8 @@ def check_behi_settings(predictor: Predictor, settings: BehiSettings, *, model_p
 
 
 class InferService:
-    """Queues BEHIs, infers them in a worker thread, publishes predictions."""
+    """Infers BEHIs in the callback while idle, else queues them for a worker thread;
+    publishes predictions."""
 
     def __init__(self, runtime: ServiceRuntime, predictor: Predictor) -> None:
         self.runtime = runtime
@@ -83,6 +85,8 @@ class InferService:
             predictor, runtime.config.behi, model_path=runtime.config.infer.model_path
         )
         self._queue: queue.Queue[tuple[Behi, int]] = queue.Queue()
+        # Held while a batch is being inferred, by the callback or by the worker.
+        self._busy = threading.Lock()
         self._pub = runtime.publisher(topology.PREDICTION)
         self._worker = threading.Thread(target=self._work, name="infer", daemon=True)
         runtime.subscribe(topology.BEHI, self.on_behi)
@@ -103,7 +107,14 @@ class InferService:
                 size,
             )
             return
-        self._queue.put((message, now_ns()))
+        received = (message, now_ns())
+        if self._queue.empty() and self._busy.acquire(blocking=False):
+            try:
+                self._run([received])
+            finally:
+                self._busy.release()
+            return
+        self._queue.put(received)
         while self._queue.qsize() > MAX_QUEUED:
             try:
                 self._queue.get_nowait()
@@ -125,13 +136,17 @@ class InferService:
                 batch = self._drain()
             except queue.Empty:
                 continue
-            try:
-                self._infer(batch)
-            except Exception:
-                if self.runtime.stop_event.is_set():
-                    return  # the session closed under the last batch: shutting down
-                log.exception("inference failed on a batch of %d", len(batch))
-                self.runtime.count("dropped", self.runtime.keys.behi, len(batch))
+            with self._busy:
+                self._run(batch)
+
+    def _run(self, batch: list[tuple[Behi, int]]) -> None:
+        try:
+            self._infer(batch)
+        except Exception:
+            if self.runtime.stop_event.is_set():
+                return  # the session closed under the last batch: shutting down
+            log.exception("inference failed on a batch of %d", len(batch))
+            self.runtime.count("dropped", self.runtime.keys.behi, len(batch))
 
     def _infer(self, batch: list[tuple[Behi, int]]) -> None:
         images = np.stack([message.images() for message, _ in batch])

@@ -338,7 +338,7 @@ def main(argv: list[str] | None = None) -> int:
         table = fetch_rail_table(runtime, timeout_s=30.0)
     service = EstimateService(runtime, rail_table=table)
     service.start_timers()
-    runtime.serve(tick_s=0.05)
+    runtime.serve(tick_s=0.25)
     return 0
 
 

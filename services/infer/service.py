@@ -123,7 +123,7 @@ class InferService:
             self.runtime.count("dropped", self.runtime.keys.behi)
 
     def _drain(self) -> list[tuple[Behi, int]]:
-        batch = [self._queue.get(timeout=0.1)]
+        batch = [self._queue.get(timeout=0.5)]
         while True:
             try:
                 batch.append(self._queue.get_nowait())
@@ -188,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
     predictor = predictor_from_settings(config.infer)
     runtime = ServiceRuntime(config, service="infer", host=args.host)
     InferService(runtime, predictor)
-    runtime.serve(tick_s=0.05)
+    runtime.serve(tick_s=0.25)
     return 0
 
 

@@ -456,3 +456,51 @@ def test_a_recording_at_twice_the_resolution_gives_the_sensor_the_same_behis(
         )
         assert a.n_events > 0
         assert a.bits == b.bits
+
+
+# -- real recordings as negatives ----------------------------------------------------------
+
+
+def test_real_recordings_give_negative_windows_in_the_rigs_behis() -> None:
+    from services.sensor.samples import recording_negative_sampleset
+
+    config = RigConfig()
+    events = read_recording(sample(EVT2)).events
+    span_us = int(events["t_us"][-1] - events["t_us"][0])
+    built = recording_negative_sampleset(
+        [sample(EVT2)], config=config, count=12, step_s=0.02, progress=False
+    )
+    windows = span_us // 20_000 + 1  # a trigger every 20 ms from the first event
+    assert built.shot_kinds() == [f"recording:{EVT2}"] * windows
+    size = config.behi.input_size_px
+    assert built.inputs.shape == (windows * 12, config.behi.channels, size, size)
+    assert not built.present.any()
+    # The streaks of the Prophesee clip reach the crop: these are not empty images.
+    assert built.inputs[:12].reshape(12, -1).sum(axis=1).min() > 0
+    assert np.allclose(built.elapsed_s[:12], np.arange(1, 13) * config.behi.period_s)
+
+
+def test_recording_negatives_refuse_nothing_to_read(tmp_path: Path) -> None:
+    from services.sensor.samples import recording_negative_sampleset
+    from services.sensor.sim.negatives import NegativeError
+
+    with pytest.raises(NegativeError, match="at least one recording"):
+        recording_negative_sampleset([], config=RigConfig(), progress=False)
+    broken = tmp_path / "broken.raw"
+    broken.write_bytes(b"% evt 3.0\n% end\n\x00\x01")
+    with pytest.raises(RecordingError, match=r"broken\.raw"):
+        recording_negative_sampleset([broken], config=RigConfig(), progress=False)
+
+
+def test_dataset_negatives_writes_a_recordings_windows(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from shared.sampleset import load_sampleset
+
+    out = tmp_path / "real.npz"
+    argv = ["dataset", "negatives", str(out), "--recording", str(sample(EVT3)), "--count", "5"]
+    assert main(argv) == 0
+    assert f"to {out}" in capsys.readouterr().out
+    written = load_sampleset(out)
+    assert set(written.shot_kinds()) == {f"recording:{EVT3}"}
+    assert len(written) == 5 * len(written.shot_kinds())

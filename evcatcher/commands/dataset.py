@@ -321,6 +321,19 @@ def _register_negatives(sub: argparse._SubParsersAction[argparse.ArgumentParser]
     negatives.add_argument(
         "--count", type=int, default=30, help="BEHIs per window, one per period (default 30)"
     )
+    negatives.add_argument(
+        "--recording",
+        type=Path,
+        action="append",
+        default=[],
+        metavar="FILE",
+        help="instead of simulated kinds: windows of a real recording of another camera "
+        "(any format `dataset convert` reads, fitted into [camera] as a file source is; a "
+        "trigger every --step-s), kind recording:<name>; repeatable",
+    )
+    negatives.add_argument(
+        "--step-s", type=float, default=0.02, help="with --recording: seconds between triggers"
+    )
     add_config_options(negatives)
     negatives.set_defaults(run=_negatives)
 
@@ -332,6 +345,19 @@ def _negatives(args: argparse.Namespace) -> int:
     from services.sensor.samples import negative_sampleset
     from shared.sampleset import save_sampleset
 
+    if args.recording:
+        from services.sensor.samples import recording_negative_sampleset
+
+        built = recording_negative_sampleset(
+            args.recording, config=config, count=args.count, step_s=args.step_s
+        )
+        save_sampleset(args.out, built)
+        windows = len(built.shot_kinds())
+        print(
+            f"wrote {len(built)} inputs of {windows} windows of {len(args.recording)} "
+            f"recordings to {args.out}"
+        )
+        return 0
     kinds = [kind.strip() for kind in args.kinds.split(",") if kind.strip()]
     built = negative_sampleset(
         kinds,  # names checked by negative_sampleset

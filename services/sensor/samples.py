@@ -26,6 +26,7 @@ from services.sensor.dataset.format import (
     labels_at,
     open_dataset,
 )
+from services.sensor.dataset.recordings import fit_recording
 from services.sensor.events import Events
 from services.sensor.framestack import frame_stack
 from services.sensor.pipeline import BehiPipeline
@@ -181,6 +182,89 @@ def negative_sampleset(
         t_s.append((t_us - trigger_us) * 1e-6)
         elapsed.append(elapsed_s)
         shot.append(np.full(t_us.shape, k, np.int32))
+    return _negative_set(
+        inputs,
+        t_s,
+        elapsed,
+        shot,
+        order,
+        settings=settings,
+        config=config,
+        count=count,
+        representation=representation,
+        dataset=f"negatives seed {seed}",
+    )
+
+
+def recording_negative_sampleset(
+    paths: Sequence[Path | str],
+    *,
+    config: RigConfig,
+    count: int = 30,
+    step_s: float = 0.02,
+    progress: bool = True,
+) -> SampleSet:
+    """Negative windows from real recordings of another camera, fitted into the rig's camera
+    (`fit_recording`: reframe, calibration): a trigger every `step_s` from each recording's
+    first event while a window of `count` BEHIs still starts inside it, not present.
+
+    For judging refusal on events no simulator made (a real sensor's blobs, streaks and
+    noise), not for training on. Each window's kind is "recording:<file name>".
+    """
+    if not paths:
+        raise NegativeError("name at least one recording")
+    if count < 1 or not step_s > 0:
+        raise NegativeError(f"need at least one BEHI and a step > 0, got {count} and {step_s}")
+    settings = _behi_settings(config, "behi", config.behi.input_size_px)
+    step_us = round(step_s * 1e6)
+    inputs, t_s, elapsed, shot = [], [], [], []
+    order: list[str] = []
+    for path in tqdm(paths, desc="recordings", disable=not progress):
+        events = fit_recording(path, rig=config).events
+        if events.shape[0] == 0:
+            raise NegativeError(f"{path}: no events fall inside the rig's camera")
+        first_us, last_us = int(events["t_us"][0]), int(events["t_us"][-1])
+        trigger_us = first_us
+        while True:
+            images, t_us, elapsed_s = _window_inputs(
+                events, settings=settings, config=config, trigger_us=trigger_us, count=count
+            )
+            inputs.append(images)
+            t_s.append((t_us - trigger_us) * 1e-6)
+            elapsed.append(elapsed_s)
+            shot.append(np.full(t_us.shape, len(order), np.int32))
+            order.append(f"recording:{Path(path).name}")
+            trigger_us += step_us
+            if trigger_us > last_us:
+                break
+    return _negative_set(
+        inputs,
+        t_s,
+        elapsed,
+        shot,
+        order,
+        settings=settings,
+        config=config,
+        count=count,
+        representation="behi",
+        dataset="recordings " + ", ".join(Path(p).name for p in paths),
+    )
+
+
+def _negative_set(
+    inputs: Sequence[npt.NDArray[np.generic]],
+    t_s: Sequence[npt.NDArray[np.generic]],
+    elapsed: Sequence[npt.NDArray[np.generic]],
+    shot: Sequence[npt.NDArray[np.generic]],
+    order: Sequence[str],
+    *,
+    settings: BehiSettings,
+    config: RigConfig,
+    count: int,
+    representation: Representation,
+    dataset: str,
+) -> SampleSet:
+    """One sample set of negative windows: labels 0, speeds NaN, nothing present."""
     n = sum(part.shape[0] for part in inputs)
     shots = len(order)
     return SampleSet(
@@ -197,9 +281,9 @@ def negative_sampleset(
         meta={
             "representation": representation,
             "scene": config.events.scene,
-            "input_size_px": size,
+            "input_size_px": settings.input_size_px,
             "count": count,
-            "dataset": f"negatives seed {seed}",
+            "dataset": dataset,
             "shot_kinds": list(order),
             "behi": settings.model_dump(),
         },

@@ -40,29 +40,63 @@ bench: setup
 	for b in bench/bench_*.py; do $(PY) $$b || exit 1; done
 
 # The shipped model (models/behi.*): data, sample sets, training, export. See models/README.md.
+# Training and validation shots draw their sensor, look and camera per shot from [sensor_ranges]
+# and fly with sidespin (+-25 deg); negatives (no ball, noise, still, crossing, people) train
+# the presence head. The test set is the nominal sensor's 60 shots (seed 3000), as
+# model-nominal's. Five epochs on two threads, cosine schedule; the last ships (the lowest
+# validation loss too; docs/reports/behi-train.log). About 30 min of data and 35-60 min of
+# training on 2 cores.
+# `make model MODEL_OUT=runs/model/out MODEL_REPORTS=runs/model/out` trains beside the shipped
+# files instead of over them.
 MODEL_DATA := runs/model
+MODEL_OUT ?= models
+MODEL_REPORTS ?= docs/reports
 EVC := $(VENV)/bin/evcatcher
 NET_FLAGS := --lr 3e-4 --batch 32 --seed 0 --variant light \
 	--elapsed-input --coord-channels --ttc-from-impact --no-progress
-# Five epochs on one thread; the fifth had the lowest validation impact error (models/README.md).
-MODEL_TRAIN_FLAGS := --epochs 5 --threads 1 $(NET_FLAGS)
+SIDESPIN := --set launcher.spin_axis_tilt_min_deg=-25 --set launcher.spin_axis_tilt_max_deg=25
+MODEL_TRAIN_FLAGS := --epochs 5 --threads 2 --lr-schedule cosine --presence-head $(NET_FLAGS)
 
 .PHONY: model model-data
 model-data: setup
-	$(EVC) dataset generate $(MODEL_DATA)/train --shots 4800 --seed 1000 --force --jobs 2 --nominal-sensor
-	$(EVC) dataset generate $(MODEL_DATA)/val --shots 60 --seed 2000 --force --nominal-sensor
+	$(EVC) dataset generate $(MODEL_DATA)/train --shots 4800 --seed 1000 --force --jobs 2 $(SIDESPIN)
+	$(EVC) dataset generate $(MODEL_DATA)/val --shots 200 --seed 2000 --force --jobs 2 $(SIDESPIN)
 	$(EVC) dataset generate $(MODEL_DATA)/test --shots 60 --seed 3000 --force --nominal-sensor
 	for split in train val; do \
 		$(EVC) dataset samples $(MODEL_DATA)/$$split $(MODEL_DATA)/$$split.npz || exit 1; done
 	# The test set holds the whole flight (up to 60 BEHIs), so every streaming mode can commit.
 	$(EVC) dataset samples $(MODEL_DATA)/test $(MODEL_DATA)/test.npz --count 60
+	$(EVC) dataset negatives $(MODEL_DATA)/neg-train.npz --windows 200 --seed 13000
+	$(EVC) dataset negatives $(MODEL_DATA)/neg-val.npz --windows 40 --seed 14000
+	$(EVC) dataset negatives $(MODEL_DATA)/neg-test.npz --windows 100 --seed 3 --nominal-sensor
 
 model: model-data
-	mkdir -p models
-	$(EVC) train --samples $(MODEL_DATA)/train.npz --val $(MODEL_DATA)/val.npz \
-		--out models/behi.pt $(MODEL_TRAIN_FLAGS) | tee docs/reports/behi-train.log
-	$(EVC) export models/behi.pt models/behi.onnx
-	$(EVC) eval --model models/behi.pt --samples $(MODEL_DATA)/test.npz --out docs/reports/behi-eval.md
+	mkdir -p $(MODEL_OUT)
+	$(EVC) train --samples $(MODEL_DATA)/train.npz --samples $(MODEL_DATA)/neg-train.npz \
+		--val $(MODEL_DATA)/val.npz --val $(MODEL_DATA)/neg-val.npz \
+		--out $(MODEL_OUT)/behi.pt $(MODEL_TRAIN_FLAGS) | tee $(MODEL_REPORTS)/behi-train.log
+	$(EVC) export $(MODEL_OUT)/behi.pt $(MODEL_OUT)/behi.onnx
+	$(EVC) eval --model $(MODEL_OUT)/behi.pt --samples $(MODEL_DATA)/test.npz \
+		--negatives $(MODEL_DATA)/neg-test.npz --out $(MODEL_REPORTS)/behi-eval.md
+
+# The model of the simulator's nominal sensor (models/behi-nominal.*): 4,800 shots, every one
+# with the nominal sensor and no sidespin, no negatives, no presence head; five epochs on one
+# thread, the last ships. The most accurate where the events are the simulator's own.
+NOMINAL_DATA := runs/nominal
+.PHONY: model-nominal
+model-nominal: setup
+	$(EVC) dataset generate $(NOMINAL_DATA)/train --shots 4800 --seed 1000 --force --jobs 2 --nominal-sensor
+	$(EVC) dataset generate $(NOMINAL_DATA)/val --shots 60 --seed 2000 --force --nominal-sensor
+	$(EVC) dataset generate $(NOMINAL_DATA)/test --shots 60 --seed 3000 --force --nominal-sensor
+	for split in train val; do \
+		$(EVC) dataset samples $(NOMINAL_DATA)/$$split $(NOMINAL_DATA)/$$split.npz || exit 1; done
+	$(EVC) dataset samples $(NOMINAL_DATA)/test $(NOMINAL_DATA)/test.npz --count 60
+	$(EVC) train --samples $(NOMINAL_DATA)/train.npz --val $(NOMINAL_DATA)/val.npz \
+		--out models/behi-nominal.pt --epochs 5 --threads 1 $(NET_FLAGS) \
+		| tee docs/reports/behi-nominal-train.log
+	$(EVC) export models/behi-nominal.pt models/behi-nominal.onnx
+	$(EVC) eval --model models/behi-nominal.pt --samples $(NOMINAL_DATA)/test.npz \
+		--out docs/reports/behi-nominal-eval.md
 
 # The model for shots up to 20 m/s (models/behi-fast.*): 800 shots at 7-20 m/s, one-channel BEHIs
 # (behi.recent_s = 0, so serve it with that setting), 10 epochs; the best validation epoch is shipped.

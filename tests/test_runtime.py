@@ -180,7 +180,7 @@ def test_the_export_command_writes_an_onnx_file(
     assert predictor.spec == load_predictor(models["light"][0], "torch", threads=1).spec
 
 
-def test_the_shipped_model_refuses_a_rig_with_other_behi_settings() -> None:
+def test_a_shipped_model_refuses_a_rig_with_other_behi_settings() -> None:
     from pathlib import Path
 
     from services.infer.runtime import load_predictor
@@ -188,7 +188,8 @@ def test_the_shipped_model_refuses_a_rig_with_other_behi_settings() -> None:
     from shared.config import load_config
     from shared.errors import EvcatcherError
 
-    model = Path(__file__).resolve().parent.parent / "models" / "behi.onnx"
+    # behi-nominal holds its settings in the older form (recent_s one number): read as the rig's.
+    model = Path(__file__).resolve().parent.parent / "models" / "behi-nominal.onnx"
     predictor = load_predictor(model, "onnx", 1)
     assert predictor.behi is not None
     check_behi_settings(predictor, load_config().behi, model_path=str(model))
@@ -200,7 +201,7 @@ def test_the_shipped_model_refuses_a_rig_with_other_behi_settings() -> None:
         check_behi_settings(
             predictor, load_config(overrides=["behi.window='sliding'"]).behi, model_path="m"
         )
-    # The shipped checkpoint holds recent_s as one number (0.02): the same age written as a list
+    # That checkpoint holds recent_s as one number (0.02): the same age written as a list
     # is the same rig, a second age is not.
     assert predictor.behi["recent_s"] == 0.02
     check_behi_settings(

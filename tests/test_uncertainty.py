@@ -273,9 +273,9 @@ def test_a_checkpoint_without_heads_or_calibration_predicts_as_the_network_does(
         assert np.all(np.isnan(out.sigma_ttc_s))
 
 
-def test_the_shipped_model_still_loads_and_predicts_unchanged() -> None:
+def test_the_nominal_model_without_a_presence_head_still_loads_and_predicts_unchanged() -> None:
     root = Path(__file__).resolve().parents[1] / "models"
-    predictor = load_predictor(root / "behi.onnx", "onnx", threads=1)
+    predictor = load_predictor(root / "behi-nominal.onnx", "onnx", threads=1)
     assert predictor.calibration is None
     assert not predictor.spec.settings.presence_head
     size = predictor.spec.input_size_px
@@ -328,3 +328,17 @@ def test_the_calibrate_command_refits_a_checkpoints_scales(
     # The weights are the trained ones.
     for name, tensor in before.model_state.items():
         assert torch.equal(tensor, after.model_state[name])
+
+
+def test_the_shipped_model_is_calibrated_and_sees_no_ball_in_an_empty_behi() -> None:
+    root = Path(__file__).resolve().parents[1] / "models"
+    for runtime, name in (("onnx", "behi.onnx"), ("torch", "behi.pt")):
+        predictor = load_predictor(root / name, runtime, threads=1)  # type: ignore[arg-type]
+        assert predictor.spec.settings.presence_head
+        assert predictor.calibration is not None
+        size = predictor.spec.input_size_px
+        empty = np.zeros((3, predictor.spec.in_channels, size, size), np.uint8)
+        out = predictor.predict_full(empty, np.array([0.05, 0.1, 0.2]))
+        # Below estimate.min_presence (0.5): no trigger mode commits on an empty view.
+        assert np.all(out.presence < 0.1), out.presence
+        assert np.all(np.isfinite(out.sigma_ttc_s))

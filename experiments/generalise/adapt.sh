@@ -3,8 +3,8 @@
 # (`train --init`) on 20 and on 50 shots of that sensor and judge all three on its test shots.
 #   MODEL=models/behi.pt [SETS="--set sensor_ranges.threshold_on=0.8 ..."] \
 #     bash experiments/generalise/adapt.sh OUT
-# Default sensor: contrast thresholds 0.8 (the ranges stop at 0.5) and a 20 Hz photoreceptor
-# (they stop at 50 Hz), everything else nominal: fewer, later events than any training shot.
+# Default sensor: contrast thresholds 0.7 (the ranges stop at 0.5) and a ball 1.4x the size
+# (they stop at 1.25x), everything else nominal: a thinner, wider blob than any training shot.
 # Per model: `evcatcher eval --compare` of its own test shots against the nominal set
 # (MODEL_DATA's test.npz), and the full stack on the out-of-range sensor (demo, hardware).
 set -euo pipefail
@@ -13,7 +13,7 @@ MODEL=${MODEL:-models/behi.pt}
 TEST=${TEST:-runs/model/test.npz}
 EVC=${EVC:-.venv/bin/evcatcher}
 EPOCHS=${EPOCHS:-6}
-SETS=${SETS:-"--set sensor_ranges.others=\"nominal\" --set sensor_ranges.threshold_on=0.8 --set sensor_ranges.threshold_off=0.8 --set sensor_ranges.cutoff_hz=20"}
+SETS=${SETS:-"--set sensor_ranges.others=\"nominal\" --set sensor_ranges.threshold_on=0.7 --set sensor_ranges.threshold_off=0.7 --set sensor_ranges.ball_radius_scale=1.4"}
 DEMO_SHOTS=${DEMO_SHOTS:-20}
 mkdir -p "$OUT"
 # shellcheck disable=SC2086

@@ -92,7 +92,8 @@ def resize_area(values: npt.NDArray[Any], size_px: int) -> npt.NDArray[np.float3
     exact = np.issubdtype(values.dtype, np.integer) or values.dtype == np.bool_
     sums = _cell_sums(values, size_px, np.int64 if exact else np.float64)
     means = sums / cell_areas(values.shape[-2], values.shape[-1], size_px)
-    return means.astype(np.float32)
+    out: npt.NDArray[np.float32] = means.astype(np.float32)
+    return out
 
 
 def resize_binary(

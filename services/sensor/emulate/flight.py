@@ -180,13 +180,16 @@ def _impact_only(launch_m: FloatArray, velocity_mps: FloatArray, aero: Aero) -> 
 def _velocity(speed_mps: float, angles: FloatArray) -> FloatArray:
     """Launch velocity (3,) from (azimuth, elevation) in rad; azimuth 0 points along -y."""
     azimuth, elevation = float(angles[0]), float(angles[1])
-    return speed_mps * np.array(
+    direction = np.array(
         [
             math.sin(azimuth) * math.cos(elevation),
             -math.cos(azimuth) * math.cos(elevation),
             math.sin(elevation),
-        ]
+        ],
+        dtype=np.float64,
     )
+    velocity: FloatArray = speed_mps * direction
+    return velocity
 
 
 def aim(launch_m: FloatArray, target_m: FloatArray, speed_mps: float, aero: Aero) -> FloatArray:

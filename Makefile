@@ -25,8 +25,11 @@ browser:
 		else echo "no chromium, and no apt-get as root to install it: the browser test will skip"; \
 		fi; }
 
+# The demo runs the trigger this project recommends, the deadline mode on the drag clock;
+# `make demo DEMO_ARGS="--mode hardware"` runs the paper's; ARGS adds options to either.
+DEMO_ARGS ?= --mode deadline --set estimate.motion_model='"drag"'
 demo: setup
-	$(VENV)/bin/evcatcher demo $(ARGS)
+	$(VENV)/bin/evcatcher demo $(DEMO_ARGS) $(ARGS)
 
 lint: setup
 	$(VENV)/bin/ruff check .

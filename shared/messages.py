@@ -162,6 +162,9 @@ class RailState(Message):
     target_x_m: float | None = None
     record_index: int = Field(-1, ge=-1)
     halted: bool = False
+    # A shot is in progress (moving, holding for the ball, or returning): a command now is
+    # refused as busy, even with the carriage still at the centre.
+    busy: bool = False
 
 
 class RailTable(Message):

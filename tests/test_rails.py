@@ -12,6 +12,7 @@ import ast
 import math
 import subprocess
 import sys
+import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any, ClassVar, Literal
@@ -146,6 +147,10 @@ class FakeRail:
     @property
     def halted(self) -> bool:
         return self._halted
+
+    @property
+    def busy_until_s(self) -> float:
+        return float("inf") if self._halted else float("-inf")
 
     def halt(self, t_s: float) -> object:
         self.calls.append(("halt", t_s))
@@ -396,3 +401,32 @@ def test_a_soft_limit_beyond_the_span_is_refused_by_both() -> None:
         make_policy(config)
     with pytest.raises(ConfigError, match=r"soft_limit_m \(0\.31 m\) is beyond"):
         ActuateService(FakeRuntime(config))  # type: ignore[arg-type]
+
+
+def test_the_state_says_busy_while_a_shot_holds_the_centre() -> None:
+    # A catch whose target is the centre record leaves the carriage at x = 0 and still, yet
+    # the shot holds until the ball is due and a command meanwhile is refused: the state
+    # says busy, so a client (the demo) waits for the shot, not for x = 0.
+    runtime = FakeRuntime(RigConfig())
+    service = ActuateService(runtime)  # type: ignore[arg-type]
+    runtime.handlers[runtime.keys.rail_command](
+        RailCommand(
+            shot_id=1,
+            target_x_m=0.0,
+            issued_us=now_ns() // 1000,
+            issued_ns=now_ns(),
+            reason="test",
+            hold_s=0.2,
+        )
+    )
+    service.tick()
+    held = [m for m in runtime.sent if isinstance(m, RailState)][-1]
+    assert abs(held.x_m) < 1e-9
+    assert not held.moving
+    assert held.busy
+    done_s = service.rail.busy_until_s - now_ns() / 1e9
+    assert 0.2 <= done_s <= 0.2 + RigConfig().rail.return_delay_s + 0.1
+    time.sleep(done_s + 0.15)  # past the shot, and past the state's 10 Hz rate at rest
+    service.tick()
+    free = [m for m in runtime.sent if isinstance(m, RailState)][-1]
+    assert not free.busy

@@ -214,7 +214,11 @@ class DemoObserver:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             rail = self.rail
-            if rail is not None and not rail.moving and not rail.halted and abs(rail.x_m) < 1e-6:
+            if (
+                rail is not None
+                and not (rail.moving or rail.halted or rail.busy)
+                and abs(rail.x_m) < 1e-6
+            ):
                 return True
             self.rail_changed.clear()
             self.rail_changed.wait(0.05)

@@ -108,6 +108,14 @@ class Rail(Protocol):
         """True from a `halt` until its `release`: every command is refused meanwhile."""
         ...
 
+    @property
+    def busy_until_s(self) -> float:
+        """When the carriage is next back at rest at the centre with its shot over (-inf if
+        never commanded, inf while halted): a command before then is refused as busy. A move
+        to the centre record holds there until the ball is due, so "at the centre and still"
+        is not "free"."""
+        ...
+
     def halt(self, t_s: float) -> object:
         """Stop the carriage now (the e-stop, the watchdog) and refuse commands until released."""
         ...

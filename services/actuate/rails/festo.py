@@ -25,6 +25,7 @@ measurement; MC only confirms that a move ended, within the planned time plus
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
 from dataclasses import dataclass
@@ -335,6 +336,11 @@ class FestoRail:
     def halted(self) -> bool:
         """Whether halt() dropped the enable (until release())."""
         return self._halted_at_s is not None
+
+    @property
+    def busy_until_s(self) -> float:
+        """When the planned shot (or halt) is over, back at the centre (Rail protocol)."""
+        return math.inf if self.halted else self._plan.busy_until_s
 
     def record_for(self, index: int) -> int:
         """The controller's record number for table index `index` (RecordIndexError outside)."""

@@ -26,7 +26,8 @@ class _Publisher:
 
 
 class FakeRuntime:
-    """What EstimateService uses of a ServiceRuntime: config, keys, publishers, handlers."""
+    """What EstimateService (and InferService) use of a ServiceRuntime: config, keys,
+    publishers, handlers, counters, the stop event."""
 
     def __init__(self, config: RigConfig) -> None:
         self.config = config
@@ -35,6 +36,7 @@ class FakeRuntime:
         self.sent: list[Any] = []
         self.handlers: dict[str, Callable[[Any], None]] = {}
         self.stop_event = threading.Event()
+        self.counts: dict[str, int] = {}
 
     def publisher(self, topic: Topic[Message]) -> _Publisher:
         return _Publisher(self.sent)
@@ -43,7 +45,7 @@ class FakeRuntime:
         self.handlers[self.keys.of(topic)] = handler
 
     def count(self, kind: str, key: str, n: int = 1) -> None:
-        pass
+        self.counts[kind] = self.counts.get(kind, 0) + n
 
     def record_latency(self, stage: str, ms: float) -> None:
         pass

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import threading
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -16,42 +15,8 @@ from evcatcher.testing.stack import TINY_SIZE_PX
 from services.infer.runtime import PredictionBatch, Predictor, load_predictor
 from services.infer.service import InferService
 from shared.config import RigConfig, parse_config
-from shared.keys import Keys
 from shared.messages import Behi, Prediction, Stamps
-from shared.topology import Topic
-from shared.wire import Message
-
-
-class _Publisher:
-    def __init__(self, sent: list[Any]) -> None:
-        self.sent = sent
-
-    def put(self, message: Any) -> None:
-        self.sent.append(message)
-
-
-class FakeRuntime:
-    """What InferService uses of a ServiceRuntime."""
-
-    def __init__(self, config: RigConfig) -> None:
-        self.config = config
-        self.keys = Keys(config.name)
-        self.sent: list[Any] = []
-        self.handlers: dict[str, Callable[[Any], None]] = {}
-        self.stop_event = threading.Event()
-        self.counts: dict[str, int] = {}
-
-    def publisher(self, topic: Topic[Message]) -> _Publisher:
-        return _Publisher(self.sent)
-
-    def subscribe(self, topic: Topic[Message], handler: Callable[[Any], None]) -> None:
-        self.handlers[self.keys.of(topic)] = handler
-
-    def count(self, kind: str, key: str, n: int = 1) -> None:
-        self.counts[kind] = self.counts.get(kind, 0) + n
-
-    def record_latency(self, stage: str, ms: float) -> None:
-        pass
+from tests.test_estimate_service import FakeRuntime
 
 
 class _Watched(Predictor):

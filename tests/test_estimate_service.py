@@ -12,7 +12,7 @@ import pytest
 from services.estimate.service import EstimateService
 from shared.config import RigConfig
 from shared.keys import Keys
-from shared.messages import Estimate, Heartbeat, Prediction, RailCommand, ShotStart
+from shared.messages import Estimate, Heartbeat, Prediction, RailCommand, RailTable, ShotStart
 from shared.topology import Topic
 from shared.wire import Message
 
@@ -37,6 +37,7 @@ class FakeRuntime:
         self.handlers: dict[str, Callable[[Any], None]] = {}
         self.stop_event = threading.Event()
         self.counts: dict[str, int] = {}
+        self.latencies: dict[str, list[float]] = {}
 
     def publisher(self, topic: Topic[Message]) -> _Publisher:
         return _Publisher(self.sent)
@@ -48,7 +49,7 @@ class FakeRuntime:
         self.counts[kind] = self.counts.get(kind, 0) + n
 
     def record_latency(self, stage: str, ms: float) -> None:
-        pass
+        self.latencies.setdefault(stage, []).append(ms)
 
 
 def _predict(runtime: FakeRuntime, shot_id: int, trigger_us: int) -> None:
@@ -196,3 +197,52 @@ def test_the_timer_thread_gives_a_quiet_shot_up_and_beats_without_polling() -> N
     assert not thread.is_alive()
     # About one wake per heartbeat plus the timeout: a 5 ms poll would have ticked ~120 times.
     assert len(ticks) < 30, len(ticks)
+
+
+def test_the_timer_commits_a_deadline_shot_at_its_deadline() -> None:
+    # Deadline mode, predictions only until well before the deadline: nothing but the timer
+    # thread can commit, and it does so within a few milliseconds of the deadline.
+    config = RigConfig()
+    config = config.model_copy(
+        update={"estimate": config.estimate.model_copy(update={"mode": "deadline"})}
+    )
+    table = RailTable(
+        targets_m=[0.0, 0.1, 0.2, 0.3],
+        move_s=[0.0, 0.05, 0.07, 0.09],
+        command_latency_s=0.0005,
+        half_span_m=0.3,
+        net_width_m=0.24,
+    )
+    runtime = FakeRuntime(config)
+    service = EstimateService(runtime, rail_table=table)
+    thread = service.start_timers()
+    try:
+        now_us = time.time_ns() // 1000
+        runtime.handlers[runtime.keys.shot_start](
+            ShotStart(shot_id=3, trigger_us=now_us, source="sim", wall_ns=0)
+        )
+        # Five predictions stamped 10-50 ms after the trigger, of an impact 0.3 s after it:
+        # the deadline is ~0.3 - 0.05 - margin s after the trigger, after the last of them.
+        for index in range(5):
+            t_us = now_us + (index + 1) * 10_000
+            runtime.handlers[runtime.keys.prediction](
+                Prediction(
+                    shot_id=3,
+                    index=index,
+                    t_us=t_us,
+                    elapsed_s=(index + 1) * 0.01,
+                    x_m=0.01 + 0.3 * (t_us - now_us) / 1e6,
+                    sigma_m=0.005,
+                    ttc_s=0.3 - (index + 1) * 0.01,
+                )
+            )
+        assert not [m for m in runtime.sent if isinstance(m, RailCommand)]
+        assert _wait_for(lambda: any(isinstance(m, RailCommand) for m in runtime.sent), 1.0)
+    finally:
+        runtime.stop_event.set()
+        thread.join(timeout=2.0)
+    (command,) = [m for m in runtime.sent if isinstance(m, RailCommand)]
+    assert command.kind == "catch"
+    assert command.reason.startswith("deadline")
+    (late_ms,) = runtime.latencies["deadline->command"]
+    assert 0.0 <= late_ms < 5.0, late_ms  # the 5 ms tick loop it replaces: up to 5 ms late

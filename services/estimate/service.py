@@ -36,6 +36,7 @@ import numpy as np
 
 from services.estimate.policy import (
     RAIL_DEADLINE_MODES,
+    ConfidencePolicy,
     Decision,
     GiveUp,
     Outcome,
@@ -259,6 +260,11 @@ class EstimateService:
             )
         )
         self.runtime.record_latency("prediction->command", (command_ns - stamps.predict_ns) / 1e6)
+        deadline_s = self.policy.deadline_s if isinstance(self.policy, ConfidencePolicy) else None
+        if decision.reason == "deadline" and deadline_s is not None:
+            # Made at a time, not on a message: how long after its deadline it went out.
+            due_us = self._clock.micros(deadline_s)
+            self.runtime.record_latency("deadline->command", (command_ns / 1e3 - due_us) / 1e3)
         log.info("shot %d: committed x=%.0f mm (%s)", self._shot_id, x_m * 1e3, reason)
 
     def _give_up(self, reason: str) -> None:

@@ -157,7 +157,7 @@ def negative_sampleset(
     camera = Camera.from_settings(config.camera, rig_seed=config.seed)
     duration_s = (count + 1) * settings.period_s
     order = [kind for _ in range(windows) for kind in kinds]
-    inputs, t_s, elapsed, shot = [], [], [], []
+    made = _NegativeWindows(settings, config=config, count=count, representation=representation)
     for k, kind in enumerate(tqdm(order, desc="negative windows", disable=not progress)):
         rng = np.random.default_rng(np.random.SeedSequence([seed, k]))
         trigger_us = FIRST_WINDOW_US + k * WINDOW_SPACING_US
@@ -175,25 +175,8 @@ def negative_sampleset(
             scene_seed=config.seed,
             region_px=settings.crop_px,
         )
-        images, t_us, elapsed_s = _window_inputs(
-            events, settings=settings, config=config, trigger_us=trigger_us, count=count
-        )
-        inputs.append(images)
-        t_s.append((t_us - trigger_us) * 1e-6)
-        elapsed.append(elapsed_s)
-        shot.append(np.full(t_us.shape, k, np.int32))
-    return _negative_set(
-        inputs,
-        t_s,
-        elapsed,
-        shot,
-        order,
-        settings=settings,
-        config=config,
-        count=count,
-        representation=representation,
-        dataset=f"negatives seed {seed}",
-    )
+        made.add(kind, events, trigger_us)
+    return made.sampleset(dataset=f"negatives seed {seed}")
 
 
 def recording_negative_sampleset(
@@ -217,77 +200,76 @@ def recording_negative_sampleset(
         raise NegativeError(f"need at least one BEHI and a step > 0, got {count} and {step_s}")
     settings = _behi_settings(config, "behi", config.behi.input_size_px)
     step_us = round(step_s * 1e6)
-    inputs, t_s, elapsed, shot = [], [], [], []
-    order: list[str] = []
+    made = _NegativeWindows(settings, config=config, count=count, representation="behi")
     for path in tqdm(paths, desc="recordings", disable=not progress):
         events = fit_recording(path, rig=config).events
         if events.shape[0] == 0:
             raise NegativeError(f"{path}: no events fall inside the rig's camera")
         first_us, last_us = int(events["t_us"][0]), int(events["t_us"][-1])
-        trigger_us = first_us
-        while True:
-            images, t_us, elapsed_s = _window_inputs(
-                events, settings=settings, config=config, trigger_us=trigger_us, count=count
-            )
-            inputs.append(images)
-            t_s.append((t_us - trigger_us) * 1e-6)
-            elapsed.append(elapsed_s)
-            shot.append(np.full(t_us.shape, len(order), np.int32))
-            order.append(f"recording:{Path(path).name}")
-            trigger_us += step_us
-            if trigger_us > last_us:
-                break
-    return _negative_set(
-        inputs,
-        t_s,
-        elapsed,
-        shot,
-        order,
-        settings=settings,
-        config=config,
-        count=count,
-        representation="behi",
-        dataset="recordings " + ", ".join(Path(p).name for p in paths),
-    )
+        for trigger_us in range(first_us, last_us + 1, step_us):
+            made.add(f"recording:{Path(path).name}", events, trigger_us)
+    return made.sampleset(dataset="recordings " + ", ".join(Path(p).name for p in paths))
 
 
-def _negative_set(
-    inputs: Sequence[npt.NDArray[np.generic]],
-    t_s: Sequence[npt.NDArray[np.generic]],
-    elapsed: Sequence[npt.NDArray[np.generic]],
-    shot: Sequence[npt.NDArray[np.generic]],
-    order: Sequence[str],
-    *,
-    settings: BehiSettings,
-    config: RigConfig,
-    count: int,
-    representation: Representation,
-    dataset: str,
-) -> SampleSet:
-    """One sample set of negative windows: labels 0, speeds NaN, nothing present."""
-    n = sum(part.shape[0] for part in inputs)
-    shots = len(order)
-    return SampleSet(
-        inputs=np.concatenate(inputs),
-        t_s=np.concatenate(t_s),
-        elapsed_s=np.concatenate(elapsed),
-        x_m=np.zeros(n),
-        ttc_s=np.zeros(n),
-        shot=np.concatenate(shot),
-        impact_x_m=np.zeros(shots),
-        impact_t_s=np.zeros(shots),
-        speed_mps=np.full(shots, np.nan),
-        present=np.zeros(n, dtype=bool),
-        meta={
-            "representation": representation,
-            "scene": config.events.scene,
-            "input_size_px": settings.input_size_px,
-            "count": count,
-            "dataset": dataset,
-            "shot_kinds": list(order),
-            "behi": settings.model_dump(),
-        },
-    )
+class _NegativeWindows:
+    """Negative windows collected one by one into one sample set: labels 0, speeds NaN,
+    nothing present, meta `shot_kinds` naming each window's kind."""
+
+    def __init__(
+        self,
+        settings: BehiSettings,
+        *,
+        config: RigConfig,
+        count: int,
+        representation: Representation,
+    ) -> None:
+        self.settings, self.config = settings, config
+        self.count, self.representation = count, representation
+        self.inputs: list[npt.NDArray[np.uint8]] = []
+        self.t_s: list[npt.NDArray[np.generic]] = []
+        self.elapsed_s: list[npt.NDArray[np.float64]] = []
+        self.shot: list[npt.NDArray[np.int32]] = []
+        self.kinds: list[str] = []
+
+    def add(self, kind: str, events: Events, trigger_us: int) -> None:
+        """The `count` BEHIs after trigger_us of `events` as the next window, of `kind`."""
+        images, t_us, elapsed_s = _window_inputs(
+            events,
+            settings=self.settings,
+            config=self.config,
+            trigger_us=trigger_us,
+            count=self.count,
+        )
+        self.inputs.append(images)
+        self.t_s.append((t_us - trigger_us) * 1e-6)
+        self.elapsed_s.append(elapsed_s)
+        self.shot.append(np.full(t_us.shape, len(self.kinds), np.int32))
+        self.kinds.append(kind)
+
+    def sampleset(self, *, dataset: str) -> SampleSet:
+        n = sum(part.shape[0] for part in self.inputs)
+        shots = len(self.kinds)
+        return SampleSet(
+            inputs=np.concatenate(self.inputs),
+            t_s=np.concatenate(self.t_s),
+            elapsed_s=np.concatenate(self.elapsed_s),
+            x_m=np.zeros(n),
+            ttc_s=np.zeros(n),
+            shot=np.concatenate(self.shot),
+            impact_x_m=np.zeros(shots),
+            impact_t_s=np.zeros(shots),
+            speed_mps=np.full(shots, np.nan),
+            present=np.zeros(n, dtype=bool),
+            meta={
+                "representation": self.representation,
+                "scene": self.config.events.scene,
+                "input_size_px": self.settings.input_size_px,
+                "count": self.count,
+                "dataset": dataset,
+                "shot_kinds": list(self.kinds),
+                "behi": self.settings.model_dump(),
+            },
+        )
 
 
 def build_sampleset(

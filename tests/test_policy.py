@@ -364,6 +364,9 @@ def test_next_due_is_the_deadline_or_the_earliest_timeout_and_ticking_then_ends_
     decision = policy.on_tick(due)
     assert isinstance(decision, Decision)
     assert decision.reason == "deadline"
+    # It fell due at the deadline, whenever the tick came.
+    assert decision.due_s == pytest.approx(due)
+    assert decision.commit_time_s == due
     assert policy.next_due_s() is None
 
 

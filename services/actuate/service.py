@@ -367,7 +367,7 @@ class ActuateService:
             pos, vel, _ = self.rail.state_at(np.array([now_s]))
             moving = bool(abs(vel[0]) > 1e-6)
             halted = self.rail.halted
-            busy = halted or now_s < self.rail.busy_until_s
+            busy = now_s < self.rail.busy_until_s  # inf while halted
             if now_s < self._next_state_s:
                 return
             rate = self.settings.state_rate_hz if moving else min(10.0, self.settings.state_rate_hz)

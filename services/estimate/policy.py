@@ -121,8 +121,9 @@ class Prediction:
 class Decision:
     """The committed rail command: where and when the ball arrives, and how sure we are.
 
-    `t_impact_s` and `commit_time_s` are on the rig clock; `n_predictions` counts the
-    accepted predictions the estimate rests on. `x_impact_m` is the estimate itself (what the
+    `t_impact_s`, `commit_time_s` and `due_s` (when the decision fell due: the deadline for
+    a commit at the deadline, else the commit itself) are on the rig clock; `n_predictions`
+    counts the accepted predictions the estimate rests on. `x_impact_m` is the estimate itself (what the
     evaluation scores), `target_x_m` where the rail is sent: the estimate clipped to the
     rail's span.
     """
@@ -135,6 +136,7 @@ class Decision:
     x_std_m: float
     t_std_s: float
     target_x_m: float
+    due_s: float
 
 
 @dataclass(frozen=True, slots=True)
@@ -407,7 +409,9 @@ class ShotPolicy(ABC):
         except EstimateError:
             return None
 
-    def _commit(self, estimate: ImpactEstimate, now_s: float, reason: Reason) -> Decision | None:
+    def _commit(
+        self, estimate: ImpactEstimate, now_s: float, reason: Reason, *, due_s: float | None = None
+    ) -> Decision | None:
         if self.no_ball_seen:
             # Whatever the estimate says, it rests on inputs the network did not take for a
             # flight: no move, a hold with the reason.
@@ -435,6 +439,7 @@ class ShotPolicy(ABC):
             n_predictions=estimate.n,
             x_std_m=estimate.x_std_m,
             t_std_s=estimate.t_std_s,
+            due_s=now_s if due_s is None else due_s,
         )
 
 
@@ -582,7 +587,7 @@ class ConfidencePolicy(ShotPolicy):
     def _at_deadline(self, now_s: float) -> Decision | None:
         if self._latest is None or self._deadline_s is None or now_s < self._deadline_s:
             return None
-        return self._commit(self._latest, now_s, "deadline")
+        return self._commit(self._latest, now_s, "deadline", due_s=self._deadline_s)
 
     def _deadline(self, estimate: ImpactEstimate) -> float:
         distance_m = abs(estimate.x_impact_m)

@@ -36,7 +36,6 @@ import numpy as np
 
 from services.estimate.policy import (
     RAIL_DEADLINE_MODES,
-    ConfidencePolicy,
     Decision,
     GiveUp,
     Outcome,
@@ -260,10 +259,9 @@ class EstimateService:
             )
         )
         self.runtime.record_latency("prediction->command", (command_ns - stamps.predict_ns) / 1e6)
-        deadline_s = self.policy.deadline_s if isinstance(self.policy, ConfidencePolicy) else None
-        if decision.reason == "deadline" and deadline_s is not None:
+        if decision.reason == "deadline":
             # Made at a time, not on a message: how long after its deadline it went out.
-            due_us = self._clock.micros(deadline_s)
+            due_us = self._clock.micros(decision.due_s)
             self.runtime.record_latency("deadline->command", (command_ns / 1e3 - due_us) / 1e3)
         log.info("shot %d: committed x=%.0f mm (%s)", self._shot_id, x_m * 1e3, reason)
 
@@ -318,10 +316,11 @@ class EstimateService:
                         stop.set()  # no heartbeat follows: the actuator's watchdog holds
                     return
                 now_us = now_ns() // 1000
-                wake_us = now_us + round(MAX_SLEEP_S * 1e6)
-                beat_us = now_us + round((self._next_heartbeat_s - time.monotonic()) * 1e6)
+                beat_s = self._next_heartbeat_s - time.monotonic()
+                wake_us = now_us + round(min(MAX_SLEEP_S, beat_s) * 1e6)
                 due_us = self._due_us()
-                wake_us = min(wake_us, beat_us, wake_us if due_us is None else due_us)
+                if due_us is not None:
+                    wake_us = min(wake_us, due_us)
                 self._wake_us = wake_us
                 self._wake.wait(max((wake_us - now_us) / 1e6, DUE_SLACK_S))
                 self._wake_us = None

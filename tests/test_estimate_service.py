@@ -52,21 +52,27 @@ class FakeRuntime:
         self.latencies.setdefault(stage, []).append(ms)
 
 
+def _prediction(
+    shot_id: int, index: int, trigger_us: int, *, vx_mps: float = 0.5, sigma_m: float = 0.01
+) -> Prediction:
+    """Prediction `index` (10 ms apart from the trigger on) of a straight shot x = 0.01 +
+    vx_mps t (t since trigger_us) whose impact is 0.3 s after the trigger."""
+    elapsed_s = (index + 1) * 0.01
+    return Prediction(
+        shot_id=shot_id,
+        index=index,
+        t_us=trigger_us + (index + 1) * 10_000,
+        elapsed_s=elapsed_s,
+        x_m=0.01 + vx_mps * elapsed_s,
+        sigma_m=sigma_m,
+        ttc_s=0.3 - elapsed_s,
+    )
+
+
 def _predict(runtime: FakeRuntime, shot_id: int, trigger_us: int) -> None:
     """The 12 predictions of a straight shot x = 0.01 + 0.5 t (t since trigger_us)."""
     for index in range(12):
-        t_us = trigger_us + (index + 1) * 10_000
-        runtime.handlers[runtime.keys.prediction](
-            Prediction(
-                shot_id=shot_id,
-                index=index,
-                t_us=t_us,
-                elapsed_s=(index + 1) * 0.01,
-                x_m=0.01 + 0.5 * (t_us - trigger_us) / 1e6,
-                sigma_m=0.01,
-                ttc_s=0.3 - (index + 1) * 0.01,
-            )
-        )
+        runtime.handlers[runtime.keys.prediction](_prediction(shot_id, index, trigger_us))
 
 
 def _shot(runtime: FakeRuntime, shot_id: int, trigger_us: int) -> RailCommand:
@@ -118,15 +124,7 @@ def test_a_late_prediction_of_a_finished_shot_does_not_reopen_it() -> None:
     )
     service.tick()  # gives the forged shot up
     assert [m.shot_id for m in runtime.sent if isinstance(m, RailCommand)] == [1, 2]
-    straggler = Prediction(
-        shot_id=1,
-        index=11,
-        t_us=now_us + 120_000,
-        elapsed_s=0.12,
-        x_m=0.07,
-        sigma_m=0.01,
-        ttc_s=0.18,
-    )
+    straggler = _prediction(1, 11, now_us)  # t 120 ms, x 70 mm, TTC 0.18 s
     runtime.handlers[runtime.keys.prediction](straggler)
     assert service.policy.state == "idle"
     # The next shot, with no trigger seen, still commits on its own predictions.
@@ -168,17 +166,7 @@ def test_the_timer_thread_gives_a_quiet_shot_up_and_beats_without_polling() -> N
         runtime.handlers[runtime.keys.shot_start](
             ShotStart(shot_id=7, trigger_us=now_us, source="sim", wall_ns=0)
         )
-        runtime.handlers[runtime.keys.prediction](
-            Prediction(
-                shot_id=7,
-                index=0,
-                t_us=now_us + 10_000,
-                elapsed_s=0.01,
-                x_m=0.0,
-                sigma_m=0.01,
-                ttc_s=0.3,
-            )
-        )
+        runtime.handlers[runtime.keys.prediction](_prediction(7, 0, now_us))
         started = time.monotonic()
         assert _wait_for(lambda: any(isinstance(m, RailCommand) for m in runtime.sent), 2.0)
         waited_s = time.monotonic() - started
@@ -224,18 +212,8 @@ def test_the_timer_commits_a_deadline_shot_at_its_deadline() -> None:
         # Five predictions stamped 10-50 ms after the trigger, of an impact 0.3 s after it:
         # the deadline is ~0.3 - 0.05 - margin s after the trigger, after the last of them.
         for index in range(5):
-            t_us = now_us + (index + 1) * 10_000
-            runtime.handlers[runtime.keys.prediction](
-                Prediction(
-                    shot_id=3,
-                    index=index,
-                    t_us=t_us,
-                    elapsed_s=(index + 1) * 0.01,
-                    x_m=0.01 + 0.3 * (t_us - now_us) / 1e6,
-                    sigma_m=0.005,
-                    ttc_s=0.3 - (index + 1) * 0.01,
-                )
-            )
+            prediction = _prediction(3, index, now_us, vx_mps=0.3, sigma_m=0.005)
+            runtime.handlers[runtime.keys.prediction](prediction)
         assert not [m for m in runtime.sent if isinstance(m, RailCommand)]
         assert _wait_for(lambda: any(isinstance(m, RailCommand) for m in runtime.sent), 1.0)
     finally:

@@ -1,6 +1,6 @@
 """Pipeline overhead over zenoh, inference excluded: last event of a window -> rail command.
 
-The real processes run on loopback behind a router: the sensor (simulated camera, events
+The real processes run on loopback with the host's router: the sensor (simulated camera, events
 played on the wall clock), infer, estimate and actuate, in the hardware trigger mode. To
 leave inference out, infer serves a tiny network on 16 x 16 BEHIs (about 0.05 ms per BEHI,
 printed below): everything else — closing the 12th window, building, packing and publishing
@@ -8,14 +8,15 @@ the BEHI, the hop to infer, publishing the prediction, the estimate and policy, 
 is the real path. For each of >= 200 shots this script times from the close of the 12th
 window (the instant its last event was delivered) to the rail command arriving at a
 subscriber on the command key, the hop the actuate service listens on.
-In the same run a bare zenoh put between two client processes through the same router
-(bench/common.py `bare_hop_ms`) is timed, and each stage is printed as a ratio to it, so the
-figures mean something on a loaded machine. Targets (docs/services.md): <= 1 ms p50, <= 2 ms
+The services link to each other as network.links says (`--links`: peer to peer by default,
+or through the router). In the same run a bare zenoh put between two processes linked the same
+way (bench/common.py `bare_hop_ms`) is timed, and each stage is printed as a ratio to it, so
+the figures mean something on a loaded machine. Targets (docs/services.md): <= 1 ms p50, <= 2 ms
 p99 end to end; each stage's overhead <= 3x a bare hop.
 
 The run fails (exit 1) when fewer than 95 % of the shots reached a timed rail command.
 
-    .venv/bin/python bench/bench_pipeline.py [--shots 200] [--quick]
+    .venv/bin/python bench/bench_pipeline.py [--shots 200] [--links peer|router] [--quick]
 """
 
 from __future__ import annotations
@@ -52,12 +53,13 @@ safe_commands: list[str] = []
 
 
 def measure(
-    model: Path, *, shots: int, hop_messages: int
+    model: Path, *, shots: int, hop_messages: int, links: str
 ) -> tuple[np.ndarray, dict[str, float], np.ndarray]:
     """Latencies (ms) of the timed shots, infer's own p50s, and the bare hop's latencies (ms)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     overrides = [
         f'hosts.local.network.listen=["{endpoint}"]',
+        f'hosts.local.network.links="{links}"',
         'hosts.local.services=["sensor", "infer", "estimate", "actuate"]',
         f'infer.model_path="{model}"',
         f"behi.input_size_px={SIZE_PX}",
@@ -99,7 +101,7 @@ def measure(
             host.router.declare_subscriber(keys.stats_of("infer"), on_stats),
         ]
         fire = host.router.declare_publisher(keys.fire)
-        hop = bare_hop_ms(endpoint, count=hop_messages)
+        hop = bare_hop_ms(endpoint, links=links, count=hop_messages)
         for shot in range(shots + 5):
             got.clear()
             fire.put(encode(FireShot(shot_id=shot, seed=7)))
@@ -118,12 +120,19 @@ def main() -> None:
     parser.add_argument(
         "--quick", action="store_true", help=f"{QUICK_SHOTS} shots: checks the bench still runs"
     )
+    parser.add_argument(
+        "--links",
+        choices=("peer", "router"),
+        default="peer",
+        help="network.links of the services: peer to peer (the default of an unsecured host) "
+        "or through the router (a secured host's)",
+    )
     args = parser.parse_args()
     shots = QUICK_SHOTS if args.quick else args.shots
     with tempfile.TemporaryDirectory() as folder:
         model = smoke_model(Path(folder), size_px=SIZE_PX, behis_per_shot=16)
         latency, infer_ms, hop = measure(
-            model, shots=shots, hop_messages=50 if args.quick else HOP_MESSAGES
+            model, shots=shots, hop_messages=50 if args.quick else HOP_MESSAGES, links=args.links
         )
     require(
         latency.size >= 0.95 * shots,
@@ -132,7 +141,8 @@ def main() -> None:
     )
     hop_p50, hop_p99 = percentiles(hop)
     print(
-        f"bare zenoh hop between two clients through the router, {hop.size} messages: "
+        f"services linked {'peer to peer' if args.links == 'peer' else 'through the router'}; "
+        f"a bare zenoh hop between two processes linked so, {hop.size} messages: "
         f"p50 {hop_p50:.3f} ms, p99 {hop_p99:.3f} ms"
     )
     print(

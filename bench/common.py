@@ -61,19 +61,22 @@ def percentiles(values: npt.ArrayLike) -> tuple[float, float]:
     return float(np.percentile(array, 50)), float(np.percentile(array, 99))
 
 
-def bare_hop_ms(endpoint: str, *, count: int, period_s: float = 0.002) -> npt.NDArray[np.float64]:
-    """One-way latency (ms, shape (count,)) of a bare zenoh put between two client processes
-    through the router listening on `endpoint` (e.g. "tcp/127.0.0.1:7447"): the same
-    client -> router -> client path a message takes between two services, without their code.
+def bare_hop_ms(
+    endpoint: str, *, links: str, count: int, period_s: float = 0.002
+) -> npt.NDArray[np.float64]:
+    """One-way latency (ms, shape (count,)) of a bare zenoh put between two processes with the
+    services' sessions on the host whose router listens on `endpoint` (e.g.
+    "tcp/127.0.0.1:7447"), linked as network.links = `links` says: the same path a message
+    takes between two services (peer to peer, or through the router), without their code.
     """
     receiver = subprocess.Popen(
-        [sys.executable, str(HOP_SCRIPT), "receive", endpoint, str(count)],
+        [sys.executable, str(HOP_SCRIPT), "receive", endpoint, links, str(count)],
         stdout=subprocess.PIPE,
         text=True,
     )
     try:
         sender = subprocess.run(
-            [sys.executable, str(HOP_SCRIPT), "send", endpoint, str(count), str(period_s)],
+            [sys.executable, str(HOP_SCRIPT), "send", endpoint, links, str(count), str(period_s)],
             timeout=60 + count * period_s,
             check=False,
         )

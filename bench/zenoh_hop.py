@@ -1,7 +1,9 @@
-"""One side of the bare zenoh hop of bench/common.py: `send` or `receive` through a router.
+"""One side of the bare zenoh hop of bench/common.py: `send` or `receive`, with the sessions
+the services open (shared/session.py `service_config`) on the host whose router listens at
+ENDPOINT, linked as LINKS says (network.links: peer, router or auto).
 
-    python bench/zenoh_hop.py receive ENDPOINT COUNT        prints the one-way ms as JSON
-    python bench/zenoh_hop.py send ENDPOINT COUNT PERIOD_S
+    python bench/zenoh_hop.py receive ENDPOINT LINKS COUNT        prints the one-way ms as JSON
+    python bench/zenoh_hop.py send ENDPOINT LINKS COUNT PERIOD_S
 
 The receiver declares a liveliness token once subscribed; the sender waits for it, then puts
 COUNT stamped messages (express, real-time priority, as the services publish) one PERIOD_S
@@ -15,22 +17,25 @@ import struct
 import sys
 import threading
 import time
+from pathlib import Path
 
 import zenoh
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from shared.config import NetworkSettings
+from shared.session import service_config
 
 KEY = "evcatcher-bench/hop"
 TOKEN = "evcatcher-bench/hop-ready"
 
 
-def _session(endpoint: str) -> zenoh.Session:
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"client"')
-    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    return zenoh.open(conf)
+def _session(endpoint: str, links: str) -> zenoh.Session:
+    network = NetworkSettings.model_validate({"listen": [endpoint], "links": links})
+    return zenoh.open(service_config(network, identity="bench"))
 
 
-def receive(endpoint: str, count: int) -> int:
+def receive(endpoint: str, links: str, count: int) -> int:
     latencies: list[float] = []
     done = threading.Event()
 
@@ -41,7 +46,7 @@ def receive(endpoint: str, count: int) -> int:
         if len(latencies) >= count:
             done.set()
 
-    with _session(endpoint) as session:
+    with _session(endpoint, links) as session:
         subscriber = session.declare_subscriber(KEY, on_sample)
         token = session.liveliness().declare_token(TOKEN)
         done.wait(timeout=30 + count * 0.01)
@@ -51,9 +56,9 @@ def receive(endpoint: str, count: int) -> int:
     return 0
 
 
-def send(endpoint: str, count: int, period_s: float) -> int:
+def send(endpoint: str, links: str, count: int, period_s: float) -> int:
     ready = threading.Event()
-    with _session(endpoint) as session:
+    with _session(endpoint, links) as session:
         watcher = session.liveliness().declare_subscriber(
             TOKEN, lambda sample: ready.set(), history=True
         )
@@ -71,10 +76,10 @@ def send(endpoint: str, count: int, period_s: float) -> int:
 
 
 def main(argv: list[str]) -> int:
-    role, endpoint, count = argv[0], argv[1], int(argv[2])
+    role, endpoint, links, count = argv[0], argv[1], argv[2], int(argv[3])
     if role == "receive":
-        return receive(endpoint, count)
-    return send(endpoint, count, float(argv[3]))
+        return receive(endpoint, links, count)
+    return send(endpoint, links, count, float(argv[4]))
 
 
 if __name__ == "__main__":

@@ -25,7 +25,7 @@ from shared.cli import launcher_pid
 from shared.config import RigConfig
 from shared.keys import Keys
 from shared.messages import ServiceStats
-from shared.session import client_config, now_ns, open_session
+from shared.session import now_ns, open_session, service_config
 from shared.topology import Topic
 from shared.wire import MAX_PAYLOAD_BYTES, Message, WireError, decode, encode
 
@@ -67,7 +67,7 @@ class ServiceRuntime:
         self.host = host
         self.keys = Keys(config.name)
         self.session = open_session(
-            client_config(config.hosts[host].network, identity=service, host=host), what=service
+            service_config(config.hosts[host].network, identity=service, host=host), what=service
         )
         self.stop_event = threading.Event()
         self._lock = threading.Lock()

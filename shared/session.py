@@ -306,6 +306,23 @@ def client_config(
     return conf
 
 
+def service_config(
+    network: NetworkSettings, *, identity: str, host: str | None = None
+) -> zenoh.Config:
+    """Configuration of a service: a client of its host's router or, with peer links
+    (network.links), a peer that also listens on loopback, so that the host's other services,
+    told where by zenoh's gossip through the router, link to it directly and each message
+    takes one hop. Other hosts and the tools are still reached through the router."""
+    conf = client_config(network, identity=identity, host=host)
+    if network.peer_links:
+        loopback = "[::1]" if all("[::1]" in _local(e) for e in network.listen) else "127.0.0.1"
+        conf.insert_json5("mode", '"peer"')
+        conf.insert_json5("listen/endpoints", json.dumps([f"tcp/{loopback}:0"]))
+        # As a client does: fail when the router does not answer in time, not retry forever.
+        conf.insert_json5("connect/exit_on_failure", "true")
+    return conf
+
+
 # zenoh's errors end with where in its Rust sources they were raised: no help to a user.
 _RUST_PLACE = re.compile(r"\s*\bat /\S+\.rs:\d+\.?")
 _IN_USE = re.compile(r"bound to (\S+?/\S+?:(\d+)).*Address already in use")

@@ -105,8 +105,13 @@ class NetworkSettings(Settings):
     multicast_scouting: bool = False
     # A zenoh JSON5 file the router's and services' configurations start from (tuning).
     zenoh_config_file: str | None = None
-    # How long a service (a client of the host's router) waits for the router to answer.
+    # How long a service waits for the host's router to answer.
     connect_timeout_s: float = Field(10.0, ge=0, le=3600)
+    # How the services of this host reach each other: "peer" links them directly on loopback
+    # (one hop per message; the router still carries discovery, tools and other hosts),
+    # "router" sends everything through the router (the only way its access policy and
+    # logins see every message), "auto" is "router" on a secured host, "peer" otherwise.
+    links: Literal["auto", "peer", "router"] = "auto"
     # Security (docs/security.md); all off by default, where everything stays on loopback.
     tls: TlsSettings | None = None
     auth: AuthSettings | None = None
@@ -124,6 +129,12 @@ class NetworkSettings(Settings):
     @classmethod
     def _endpoints(cls, value: tuple[str, ...]) -> tuple[str, ...]:
         return tuple(_check_endpoint(item) for item in value)
+
+    @property
+    def peer_links(self) -> bool:
+        """Whether the host's services link to each other directly (see `links`)."""
+        secured = self.tls is not None or self.auth is not None or self.access_control
+        return self.links == "peer" or (self.links == "auto" and not secured)
 
     @model_validator(mode="after")
     def _security(self) -> NetworkSettings:
@@ -144,6 +155,11 @@ class NetworkSettings(Settings):
                 "[auth] and access_control = true, so anyone who can reach it could move the "
                 "rail (docs/security.md); secure it, listen on 127.0.0.1, or set "
                 "allow_insecure_listen = true"
+            )
+        if self.links == "peer" and (self.tls or self.auth or self.access_control):
+            raise ValueError(
+                'links = "peer" would let the services talk past the router\'s TLS, logins and '
+                'access policy: a secured host needs links = "router" (or "auto")'
             )
         if self.access_control and self.auth is None:
             raise ValueError(

@@ -26,6 +26,9 @@ class Stamps(BaseModel):
     predict_ns: int = Field(0, ge=0)  # the prediction was published
     estimate_ns: int = Field(0, ge=0)  # the estimate (and decision) was made
     command_ns: int = Field(0, ge=0)  # the rail command was published
+    # A decision that fell due at a time rather than on a message (a deadline commit): that
+    # time. Not a stage: the command goes out after both it and the last prediction.
+    due_ns: int = Field(0, ge=0)
 
     def latencies_ms(self) -> dict[str, float]:
         """Per-stage latency between consecutive reached stages, in milliseconds."""

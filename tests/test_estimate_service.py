@@ -224,3 +224,6 @@ def test_the_timer_commits_a_deadline_shot_at_its_deadline() -> None:
     assert command.reason.startswith("deadline")
     (late_ms,) = runtime.latencies["deadline->command"]
     assert 0.0 <= late_ms < 5.0, late_ms  # the 5 ms tick loop it replaces: up to 5 ms late
+    # The command carries its deadline, after the last prediction it was made from.
+    assert command.stamps.due_ns > command.stamps.predict_ns
+    assert (command.stamps.command_ns - command.stamps.due_ns) / 1e6 == pytest.approx(late_ms)

@@ -434,8 +434,10 @@ def test_eval_refuses_an_output_it_cannot_write_before_loading_anything(
 # -- 6. the demo's figures are the estimate's; the rail's reach apart ------------------------
 
 
-def _shot(shot_id: int, *, true_x_m: float, est_x_m: float, caught: bool) -> ShotLog:
-    stamps = Stamps(event_ns=1_000_000, command_ns=3_000_000)
+def _shot(
+    shot_id: int, *, true_x_m: float, est_x_m: float, caught: bool, due_ns: int = 0
+) -> ShotLog:
+    stamps = Stamps(event_ns=1_000_000, command_ns=3_000_000, due_ns=due_ns)
     log = ShotLog(shot_id)
     log.truth = ShotTruth(
         shot_id=shot_id,
@@ -497,6 +499,19 @@ def test_the_demo_reports_the_estimates_error_and_the_rails_reach_apart() -> Non
     summary = _summary(logs, config, seed=1)
     assert "estimate error (estimated vs true impact): 18.0 +- 2.0 mm (n=2)" in summary, summary
     assert f"within +-{reach * 1e3:.0f} mm; 1 of 2 shots beyond it" in summary, summary
+    assert "deadline -> command" not in summary  # no deadline commits
+
+
+def test_the_demo_reports_how_long_after_its_deadline_a_deadline_commit_went_out() -> None:
+    from evcatcher.commands.demo import _summary
+
+    logs = [
+        _shot(0, true_x_m=0.1, est_x_m=0.1, caught=True, due_ns=2_500_000),
+        _shot(1, true_x_m=0.1, est_x_m=0.1, caught=True),  # committed on a prediction
+    ]
+    summary = _summary(logs, RigConfig(), seed=1)
+    assert "latency last event -> command: p50 2.00 ms" in summary, summary
+    assert "deadline -> command (1 deadline commits): p50 0.50 ms, p99 0.50 ms" in summary
 
 
 # -- 7. no listening beyond loopback without TLS and logins ---------------------------------

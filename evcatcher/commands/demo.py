@@ -316,6 +316,19 @@ def _summary(logs: list[ShotLog], config: RigConfig, *, seed: int) -> str:
             f"p99 {np.percentile(latency, 99):.2f} ms"
         )
         lines.append(f"  per stage, p50: {_stage_medians([log.command for log in logs])}")
+    late = np.array(
+        [
+            (log.command.stamps.command_ns - log.command.stamps.due_ns) / 1e6
+            for log in logs
+            if log.command and log.command.stamps.due_ns
+        ]
+    )
+    if late.size:
+        # A deadline commit waits for its deadline after the last event; this is its delay.
+        lines.append(
+            f"deadline -> command ({late.size} deadline commits): "
+            f"p50 {np.percentile(late, 50):.2f} ms, p99 {np.percentile(late, 99):.2f} ms"
+        )
     lost = n - sum(1 for log in logs if log.result)
     if lost:
         lines.append(f"lost shots (no verdict): {lost}")

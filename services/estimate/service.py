@@ -246,6 +246,8 @@ class EstimateService:
         reason = f"{decision.reason}: {decision.n_predictions} predictions, std {decision.x_std_m * 1e3:.1f} mm"
         self._publish_estimate(committed=True, reason=reason, stamps=stamps)
         self._finished.append(self._shot_id)
+        # A deadline commit is made at a time, not on a message: it records that time.
+        due_ns = 1000 * self._clock.micros(decision.due_s) if decision.reason == "deadline" else 0
         command_ns = now_ns()
         self._command_pub.put(
             RailCommand(
@@ -255,14 +257,12 @@ class EstimateService:
                 issued_ns=command_ns,
                 reason=reason,
                 hold_s=_hold_s(decision),
-                stamps=stamps.model_copy(update={"command_ns": command_ns}),
+                stamps=stamps.model_copy(update={"command_ns": command_ns, "due_ns": due_ns}),
             )
         )
         self.runtime.record_latency("prediction->command", (command_ns - stamps.predict_ns) / 1e6)
-        if decision.reason == "deadline":
-            # Made at a time, not on a message: how long after its deadline it went out.
-            due_us = self._clock.micros(decision.due_s)
-            self.runtime.record_latency("deadline->command", (command_ns / 1e3 - due_us) / 1e3)
+        if due_ns:
+            self.runtime.record_latency("deadline->command", (command_ns - due_ns) / 1e6)
         log.info("shot %d: committed x=%.0f mm (%s)", self._shot_id, x_m * 1e3, reason)
 
     def _give_up(self, reason: str) -> None:

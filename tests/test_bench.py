@@ -20,6 +20,7 @@ QUICK = {
     "bench_dashboard.py": ["--quick"],
     "bench_load.py": ["--quick"],
     "bench_fuzz.py": ["--rounds", "1", "--per-key", "30"],
+    "bench_gpu.py": ["--runs", "2", "--warmup", "1"],
     "bench_infer.py": ["--runs", "2", "--warmup", "1", "--sizes", "32", "--samples", "64"],
     "bench_estimate.py": [],
     "bench_planner.py": [],

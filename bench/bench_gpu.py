@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -29,24 +28,13 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from bench.common import ROOT, percentiles, require, run
+from bench.common import ROOT, percentiles, require, run, timed_ms
 from services.infer.checkpoint import load_checkpoint, load_weights
 from services.infer.model import build_model
 from services.infer.runtime import ELAPSED_NAME, INPUT_NAME, OUTPUT_NAME, load_predictor
 
 ONNX_PROVIDERS = ("TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider")
 TRIGGER_BATCH = 12
-
-
-def _times_ms(call: Callable[[], object], *, runs: int, warmup: int) -> tuple[float, float]:
-    for _ in range(warmup):
-        call()
-    samples = np.empty(runs)
-    for i in range(runs):
-        start = time.perf_counter()
-        call()
-        samples[i] = (time.perf_counter() - start) * 1e3
-    return percentiles(samples)
 
 
 def _inputs(
@@ -129,8 +117,10 @@ def main() -> None:
     print(f"{'runtime':28} {'1 BEHI':>17} {'batch of 12':>17} {'per BEHI in 12':>15}")
     one, twelve = _inputs(1, *shape), _inputs(TRIGGER_BATCH, *shape)
     for name, call in runners:
-        m1, p1 = _times_ms(lambda c=call: c(*one), runs=args.runs, warmup=args.warmup)
-        m12, p12 = _times_ms(lambda c=call: c(*twelve), runs=args.runs, warmup=args.warmup)
+        m1, p1 = percentiles(timed_ms(lambda c=call: c(*one), runs=args.runs, warmup=args.warmup))
+        m12, p12 = percentiles(
+            timed_ms(lambda c=call: c(*twelve), runs=args.runs, warmup=args.warmup)
+        )
         print(
             f"{name:28} {m1:8.3f} / {p1:6.3f} {m12:8.3f} / {p12:6.3f} {m12 / TRIGGER_BATCH:15.3f}"
         )

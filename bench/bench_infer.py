@@ -13,8 +13,8 @@ forward + backward + Adam) per variant and size and turns it into the time of an
 from __future__ import annotations
 
 import argparse
+import sys
 import tempfile
-import time
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
@@ -23,6 +23,9 @@ from typing import Literal
 import numpy as np
 import torch
 
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from bench.common import timed_ms
 from services.infer.checkpoint import Checkpoint, save_checkpoint
 from services.infer.export import export_onnx
 from services.infer.loss import catcher_loss
@@ -40,14 +43,8 @@ TARGET_MS = 8.0
 
 def _times_ms(call: Callable[[], object], *, runs: int, warmup: int) -> tuple[float, float]:
     """Median and p90 wall time of `call` in milliseconds."""
-    for _ in range(warmup):
-        call()
-    samples = np.empty(runs)
-    for i in range(runs):
-        start = time.perf_counter()
-        call()
-        samples[i] = time.perf_counter() - start
-    return float(np.median(samples) * 1e3), float(np.percentile(samples, 90) * 1e3)
+    samples = timed_ms(call, runs=runs, warmup=warmup)
+    return float(np.median(samples)), float(np.percentile(samples, 90))
 
 
 def _behis(batch: int, size_px: int, seed: int) -> np.ndarray:

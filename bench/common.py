@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -29,6 +30,7 @@ __all__ = [
     "require",
     "rss_kib",
     "run",
+    "timed_ms",
 ]
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -59,6 +61,18 @@ def percentiles(values: npt.ArrayLike) -> tuple[float, float]:
     """(p50, p99) of values."""
     array = np.asarray(values, dtype=np.float64)
     return float(np.percentile(array, 50)), float(np.percentile(array, 99))
+
+
+def timed_ms(call: Callable[[], object], *, runs: int, warmup: int) -> npt.NDArray[np.float64]:
+    """Wall time (ms, shape (runs,)) of each of `runs` calls, after `warmup` untimed ones."""
+    for _ in range(warmup):
+        call()
+    samples = np.empty(runs)
+    for i in range(runs):
+        start = time.perf_counter()
+        call()
+        samples[i] = (time.perf_counter() - start) * 1e3
+    return samples
 
 
 def bare_hop_ms(

@@ -44,11 +44,11 @@ bench: setup
 
 # The shipped model (models/behi.*): data, sample sets, training, export. See models/README.md.
 # Training and validation shots draw their sensor, look and camera per shot from [sensor_ranges]
-# and fly with sidespin (+-25 deg); negatives (no ball, noise, still, crossing, people) train
-# the presence head. The test set is the nominal sensor's 60 shots (seed 3000), as
-# model-nominal's. Five epochs on two threads, cosine schedule; the last ships (the lowest
-# validation loss too; docs/reports/behi-train.log). About 30 min of data and 35-60 min of
-# training on 2 cores.
+# and fly with sidespin (+-25 deg), at 7-13 m/s and, in a second set, 13-20 m/s; negatives (no
+# ball, noise, still, crossing, people) train the presence head. The test sets are the nominal
+# sensor's 60 shots at 7-13 m/s (seed 3000, as model-nominal's) and 60 at 13-20 m/s. Five epochs
+# on two threads, cosine schedule; the last ships (the lowest validation loss too;
+# docs/reports/behi-train.log). About 30 min of data and 45-55 min of training on 2 cores.
 # `make model MODEL_OUT=runs/model/out MODEL_REPORTS=runs/model/out` trains beside the shipped
 # files instead of over them.
 MODEL_DATA := runs/model
@@ -58,29 +58,41 @@ EVC := $(VENV)/bin/evcatcher
 NET_FLAGS := --lr 3e-4 --batch 32 --seed 0 --variant light \
 	--elapsed-input --coord-channels --ttc-from-impact --no-progress
 SIDESPIN := --set launcher.spin_axis_tilt_min_deg=-25 --set launcher.spin_axis_tilt_max_deg=25
+FAST := --set launcher.speed_min_mps=13 --set launcher.speed_max_mps=20
 MODEL_TRAIN_FLAGS := --epochs 5 --threads 2 --lr-schedule cosine --presence-head $(NET_FLAGS)
 
 .PHONY: model model-data
 model-data: setup
 	$(EVC) dataset generate $(MODEL_DATA)/train --shots 4800 --seed 1000 --force --jobs 2 $(SIDESPIN)
+	$(EVC) dataset generate $(MODEL_DATA)/train-fast --shots 2400 --seed 1500 --force --jobs 2 \
+		$(SIDESPIN) $(FAST)
 	$(EVC) dataset generate $(MODEL_DATA)/val --shots 200 --seed 2000 --force --jobs 2 $(SIDESPIN)
+	$(EVC) dataset generate $(MODEL_DATA)/val-fast --shots 100 --seed 2500 --force --jobs 2 \
+		$(SIDESPIN) $(FAST)
 	$(EVC) dataset generate $(MODEL_DATA)/test --shots 60 --seed 3000 --force --nominal-sensor
-	for split in train val; do \
+	$(EVC) dataset generate $(MODEL_DATA)/test-fast --shots 60 --seed 3500 --force --nominal-sensor \
+		$(FAST)
+	for split in train train-fast val val-fast; do \
 		$(EVC) dataset samples $(MODEL_DATA)/$$split $(MODEL_DATA)/$$split.npz || exit 1; done
-	# The test set holds the whole flight (up to 60 BEHIs), so every streaming mode can commit.
-	$(EVC) dataset samples $(MODEL_DATA)/test $(MODEL_DATA)/test.npz --count 60
+	# The test sets hold the whole flight (up to 60 BEHIs), so every streaming mode can commit.
+	for split in test test-fast; do \
+		$(EVC) dataset samples $(MODEL_DATA)/$$split $(MODEL_DATA)/$$split.npz --count 60 \
+		|| exit 1; done
 	$(EVC) dataset negatives $(MODEL_DATA)/neg-train.npz --windows 200 --seed 13000
 	$(EVC) dataset negatives $(MODEL_DATA)/neg-val.npz --windows 40 --seed 14000
 	$(EVC) dataset negatives $(MODEL_DATA)/neg-test.npz --windows 100 --seed 3 --nominal-sensor
 
 model: model-data
 	mkdir -p $(MODEL_OUT)
-	$(EVC) train --samples $(MODEL_DATA)/train.npz --samples $(MODEL_DATA)/neg-train.npz \
-		--val $(MODEL_DATA)/val.npz --val $(MODEL_DATA)/neg-val.npz \
+	$(EVC) train --samples $(MODEL_DATA)/train.npz --samples $(MODEL_DATA)/train-fast.npz \
+		--samples $(MODEL_DATA)/neg-train.npz \
+		--val $(MODEL_DATA)/val.npz --val $(MODEL_DATA)/val-fast.npz --val $(MODEL_DATA)/neg-val.npz \
 		--out $(MODEL_OUT)/behi.pt $(MODEL_TRAIN_FLAGS) | tee $(MODEL_REPORTS)/behi-train.log
 	$(EVC) export $(MODEL_OUT)/behi.pt $(MODEL_OUT)/behi.onnx
 	$(EVC) eval --model $(MODEL_OUT)/behi.pt --samples $(MODEL_DATA)/test.npz \
 		--negatives $(MODEL_DATA)/neg-test.npz --out $(MODEL_REPORTS)/behi-eval.md
+	$(EVC) eval --model $(MODEL_OUT)/behi.pt --samples $(MODEL_DATA)/test-fast.npz \
+		--out $(MODEL_REPORTS)/behi-eval-fast.md
 
 # The model of the simulator's nominal sensor (models/behi-nominal.*): 4,800 shots, every one
 # with the nominal sensor and no sidespin, no negatives, no presence head; five epochs on one
@@ -100,18 +112,3 @@ model-nominal: setup
 	$(EVC) export models/behi-nominal.pt models/behi-nominal.onnx
 	$(EVC) eval --model models/behi-nominal.pt --samples $(NOMINAL_DATA)/test.npz \
 		--out docs/reports/behi-nominal-eval.md
-
-# The model for shots up to 20 m/s (models/behi-fast.*): 800 shots at 7-20 m/s, one-channel BEHIs
-# (behi.recent_s = 0, so serve it with that setting), 10 epochs; the best validation epoch is shipped.
-FAST_DATA := runs/fast
-FAST_SET := --set launcher.speed_max_mps=20 --set behi.recent_s=0
-.PHONY: model-fast
-model-fast: setup
-	$(EVC) dataset generate $(FAST_DATA)/train --shots 800 --seed 1000 --force --nominal-sensor $(FAST_SET)
-	$(EVC) dataset generate $(FAST_DATA)/val --shots 60 --seed 2000 --force --nominal-sensor $(FAST_SET)
-	for split in train val; do \
-		$(EVC) dataset samples $(FAST_DATA)/$$split $(FAST_DATA)/$$split.npz $(FAST_SET) || exit 1; done
-	$(EVC) train --samples $(FAST_DATA)/train.npz --val $(FAST_DATA)/val.npz \
-		--out $(FAST_DATA)/behi-fast.pt --epochs 10 --threads 2 $(NET_FLAGS) | tee docs/reports/behi-fast-train.log
-	cp $(FAST_DATA)/behi-fast.best.pt models/behi-fast.pt
-	$(EVC) export models/behi-fast.pt models/behi-fast.onnx

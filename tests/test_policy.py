@@ -224,6 +224,11 @@ def test_confidence_deadline_without_ticks() -> None:
     decisions = _feed(policy, preds)
     assert [i for i, _ in decisions] == [2]  # the first estimate already says "too late"
     assert decisions[0][1].reason == "deadline"
+    # Its deadline had passed before the prediction that set it: due when that one came.
+    assert isinstance(policy, ConfidencePolicy)
+    assert policy.deadline_s is not None
+    assert policy.deadline_s < preds[2].t_s
+    assert decisions[0][1].due_s == preds[2].t_s
 
 
 @pytest.mark.parametrize("mode", TRIGGER_MODES)

@@ -576,18 +576,21 @@ class ConfidencePolicy(ShotPolicy):
             self._deadline_s = self._deadline(estimate)
             if self._commits_when_confident and estimate.x_std_m < self._settings.commit_std_m:
                 return self._commit(estimate, pred.t_s, "confident")
-        return self._at_deadline(pred.t_s)
+        return self._at_deadline(pred.t_s, on_message=True)
 
     def _after_tick(self, now_s: float) -> Decision | None:
-        return self._at_deadline(now_s)
+        return self._at_deadline(now_s, on_message=False)
 
     def _due_s(self) -> float | None:
         return None if self._latest is None else self._deadline_s
 
-    def _at_deadline(self, now_s: float) -> Decision | None:
+    def _at_deadline(self, now_s: float, *, on_message: bool) -> Decision | None:
         if self._latest is None or self._deadline_s is None or now_s < self._deadline_s:
             return None
-        return self._commit(self._latest, now_s, "deadline", due_s=self._deadline_s)
+        # A tick commits a deadline that fell due at its time; a prediction that moves the
+        # deadline to before itself makes the commit due when that prediction's BEHI closed.
+        due_s = max(self._deadline_s, now_s) if on_message else self._deadline_s
+        return self._commit(self._latest, now_s, "deadline", due_s=due_s)
 
     def _deadline(self, estimate: ImpactEstimate) -> float:
         distance_m = abs(estimate.x_impact_m)

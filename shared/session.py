@@ -250,10 +250,6 @@ def _local(endpoint: str) -> str:
     return endpoint.replace("/0.0.0.0:", "/127.0.0.1:").replace("/[::]:", "/[::1]:")
 
 
-def _secured(network: NetworkSettings) -> bool:
-    return network.tls is not None or network.auth is not None
-
-
 def router_config(
     network: NetworkSettings, *, host: str | None = None, rig: RigConfig | None = None
 ) -> zenoh.Config:
@@ -266,7 +262,7 @@ def router_config(
     conf.insert_json5("mode", '"router"')
     conf.insert_json5("listen/endpoints", json.dumps(list(network.listen)))
     conf.insert_json5("connect/endpoints", json.dumps(list(network.connect)))
-    if _secured(network):
+    if network.guarded:
         if host is None:
             raise SessionError("the router of a host with [tls] or [auth] needs its host name")
         _secure(conf, network, identity=router_identity(host), host=host, router=True)
@@ -301,7 +297,7 @@ def client_config(
     # A service may start before its router (systemd, a launcher on another terminal).
     timeout_s = network.connect_timeout_s if connect_timeout_s is None else connect_timeout_s
     conf.insert_json5("connect/timeout_ms", json.dumps(round(timeout_s * 1000)))
-    if _secured(network):
+    if network.guarded:
         _secure(conf, network, identity=identity, host=host, router=False)
     return conf
 

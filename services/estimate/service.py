@@ -246,7 +246,8 @@ class EstimateService:
         reason = f"{decision.reason}: {decision.n_predictions} predictions, std {decision.x_std_m * 1e3:.1f} mm"
         self._publish_estimate(committed=True, reason=reason, stamps=stamps)
         self._finished.append(self._shot_id)
-        # A deadline commit is made at a time, not on a message: it records that time.
+        # A deadline commit records when it fell due: its deadline, or the prediction that
+        # found the deadline passed.
         due_ns = 1000 * self._clock.micros(decision.due_s) if decision.reason == "deadline" else 0
         command_ns = now_ns()
         self._command_pub.put(

@@ -131,10 +131,14 @@ class NetworkSettings(Settings):
         return tuple(_check_endpoint(item) for item in value)
 
     @property
+    def guarded(self) -> bool:
+        """Whether the router guards its links in any way: TLS, logins or access control."""
+        return self.tls is not None or self.auth is not None or self.access_control
+
+    @property
     def peer_links(self) -> bool:
         """Whether the host's services link to each other directly (see `links`)."""
-        secured = self.tls is not None or self.auth is not None or self.access_control
-        return self.links == "peer" or (self.links == "auto" and not secured)
+        return self.links == "peer" or (self.links == "auto" and not self.guarded)
 
     @model_validator(mode="after")
     def _security(self) -> NetworkSettings:
@@ -156,7 +160,7 @@ class NetworkSettings(Settings):
                 "rail (docs/security.md); secure it, listen on 127.0.0.1, or set "
                 "allow_insecure_listen = true"
             )
-        if self.links == "peer" and (self.tls or self.auth or self.access_control):
+        if self.links == "peer" and self.guarded:
             raise ValueError(
                 'links = "peer" would let the services talk past the router\'s TLS, logins and '
                 'access policy: a secured host needs links = "router" (or "auto")'

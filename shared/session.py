@@ -1,7 +1,8 @@
 """Zenoh sessions for every program: one helper, the same flags, multicast off unless asked.
 
 Each host runs one router (started by `evcatcher up`) that listens on the host's endpoints and
-connects to the other hosts' routers; the services on the host connect to it as clients.
+connects to the other hosts' routers; the tools connect to it as clients, the services as clients
+or, with peer links (network.links), as peers that also link to each other directly.
 
 A secured host (docs/security.md) adds TLS with certificates on both ends, a zenoh login per
 identity, and the router's access policy built here from the rig's topology

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+import time
 
 import pytest
 from pydantic import ValidationError
@@ -45,16 +46,16 @@ def _linked(links: str) -> tuple[bool, bool, list[bytes]]:
             direct = str(infer.info.zid()) in {str(z) for z in sensor.info.peers_zid()}
             if direct:
                 break
-            threading.Event().wait(0.1)
+            time.sleep(0.1)
         for _ in range(50):  # until both subscriptions are known at the publisher
             sensor.put("test/behi", b"probe")
             if got and tool_got.is_set():
                 break
-            threading.Event().wait(0.1)
+            time.sleep(0.1)
         for n in range(10):
             sensor.put("test/behi", bytes([n]))
         ten.wait(5.0)
-        threading.Event().wait(0.3)  # a duplicate would arrive by now
+        time.sleep(0.3)  # a duplicate would arrive by now
         subscriber.undeclare()
         watcher.undeclare()
     return direct, tool_got.is_set(), [p for p in got if p != b"probe"]

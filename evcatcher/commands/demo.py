@@ -324,7 +324,8 @@ def _summary(logs: list[ShotLog], config: RigConfig, *, seed: int) -> str:
         ]
     )
     if late.size:
-        # A deadline commit waits for its deadline after the last event; this is its delay.
+        # A deadline commit is due at its deadline (or at the prediction that found it passed),
+        # which last event -> command does not see: how long after that it went out.
         lines.append(
             f"deadline -> command ({late.size} deadline commits): "
             f"p50 {np.percentile(late, 50):.2f} ms, p99 {np.percentile(late, 99):.2f} ms"

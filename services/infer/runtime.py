@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import json
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -184,7 +185,11 @@ class OnnxPredictor(Predictor):
     the laptop GPU and JetPack's onnxruntime-gpu, with the CPU as the fallback.
     """
 
-    def __init__(self, onnx_path: Path, *, threads: int) -> None:
+    def __init__(
+        self, onnx_path: Path, *, threads: int, providers: Sequence[str] | None = None
+    ) -> None:
+        """`providers`: onnxruntime's execution providers to ask for, in order (by default the
+        GPU ones the installed onnxruntime has, then the CPU)."""
         import onnxruntime  # a torch runtime host need not have onnxruntime
 
         options = onnxruntime.SessionOptions()
@@ -197,9 +202,13 @@ class OnnxPredictor(Predictor):
         # is the one the other services of the host need.
         options.add_session_config_entry("session.intra_op.allow_spinning", "0")
         try:
-            available = set(onnxruntime.get_available_providers())
-            providers = [p for p in _GPU_PROVIDERS if p in available] + ["CPUExecutionProvider"]
-            session = onnxruntime.InferenceSession(str(onnx_path), options, providers=providers)
+            if providers is None:
+                available = set(onnxruntime.get_available_providers())
+                providers = [p for p in _GPU_PROVIDERS if p in available]
+                providers.append("CPUExecutionProvider")
+            session = onnxruntime.InferenceSession(
+                str(onnx_path), options, providers=list(providers)
+            )
         except Exception as error:  # onnxruntime raises its own untyped pybind errors
             first = (
                 str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
@@ -229,6 +238,12 @@ class OnnxPredictor(Predictor):
         super().__init__(spec, behi=behi, calibration=calibration)
         self._session: Any = session
         self._names = {item.name for item in session.get_inputs()}
+
+    @property
+    def providers(self) -> list[str]:
+        """The execution providers the session holds, the one that runs the graph first."""
+        held: list[str] = list(self._session.get_providers())
+        return held
 
     def _run(
         self, inputs: npt.NDArray[np.float32], elapsed_s: npt.NDArray[np.float32] | None

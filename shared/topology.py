@@ -133,8 +133,8 @@ RAIL_STATE = Topic(
     "actuate/state",
     RailState,
     publishers=("actuate",),
-    subscribers=("viz", OPERATOR),
-    what="the carriage position",
+    subscribers=("sensor", "viz", OPERATOR),
+    what="the carriage position (the sensor records it with each shot under [record])",
     express=False,
 )
 RAIL_TABLE = Topic(
@@ -166,7 +166,7 @@ RESULT = Topic(
     "sim/result",
     ShotResult,
     publishers=("actuate",),
-    subscribers=("viz", OPERATOR),
+    subscribers=("sensor", "viz", OPERATOR),
     simulated=True,
     what="the simulated rail's verdict on a shot: caught or missed, and by how much",
 )

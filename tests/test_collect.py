@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from evcatcher.cli import main
-from services.sensor.collect import CollectError, collect_shots
+from services.sensor.collect import CollectError, ShotLog, collect_shots
 from services.sensor.dataset.format import open_dataset
 from services.sensor.dataset.generate import simulate_shot
 from services.sensor.events import empty_events
@@ -82,3 +82,16 @@ def test_a_rig_that_sends_nothing_is_named(tmp_path: Path) -> None:
             progress=False,
             stall_s=0.3,
         )
+
+
+def test_a_corrupt_report_is_named_and_left_alone(tmp_path: Path) -> None:
+    out = tmp_path / "shots"
+    assert (
+        main(["collect", str(out), "--seed", "4", "--window-s", "0.3", "--shots", "1", *FAST]) == 0
+    )
+    report = out / "collect.json"
+    report.write_text('{"shots": [')
+    with pytest.raises(CollectError, match=r"collect\.json is corrupt"):
+        ShotLog(out, config=open_dataset(out).rig)
+    assert report.read_text() == '{"shots": ['
+    assert len(open_dataset(out)) == 1

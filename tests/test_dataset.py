@@ -318,3 +318,29 @@ def test_cli_names_bad_values(tmp_path: Path, capsys: pytest.CaptureFixture[str]
         main(["dataset", "show", str(tmp_path / "nothing"), "--out", str(tmp_path / "x.png")]) == 2
     )
     assert "dataset not found" in capsys.readouterr().err
+
+
+def test_the_rail_and_the_verdict_round_trip_and_bad_ones_are_named(tmp_path: Path) -> None:
+    record = dataclasses.replace(
+        hand_made_shot(),
+        rail_t_us=np.array([1_000_000, 1_010_000, 1_020_000], dtype=np.int64),
+        rail_x_m=np.array([0.0, 0.05, 0.12]),
+        verdict="missed",
+    )
+    back = read_shot(write_shot(tmp_path, record))
+    assert records_equal(back, record)
+    assert back.verdict == "missed"
+    np.testing.assert_array_equal(back.rail_x_m, [0.0, 0.05, 0.12])
+    assert record.summary("f")["verdict"] == "missed"
+    # Without them a shot reads as before.
+    plain = read_shot(write_shot(tmp_path / "plain", hand_made_shot()))
+    assert plain.verdict is None
+    assert plain.rail_t_us is None
+    with pytest.raises(DatasetError, match=r"rail_x_m has shape \(2,\), expected \(3,\)"):
+        write_shot(tmp_path / "c", dataclasses.replace(record, rail_x_m=np.zeros(2)))
+    arrays = dict(np.load(write_shot(tmp_path / "d", record), allow_pickle=False))
+    arrays["verdict"] = np.array("maybe")
+    other = tmp_path / "other.npz"
+    np.savez(other, **arrays)
+    with pytest.raises(DatasetError, match=r"verdict is 'maybe', expected one of caught, missed"):
+        read_shot(other)

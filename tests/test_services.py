@@ -7,6 +7,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from evcatcher.cli import main as cli_main
@@ -379,3 +380,53 @@ def test_viz_without_a_sink_keeps_its_recording_off() -> None:
     assert not rec.is_enabled()
     rr.log("probe", rr.Scalars(1.0), recording=rec)  # a no-op on a disabled recording
     assert _listening_ports() <= before  # no gRPC server opened (rerun's would bind 0.0.0.0)
+
+
+def test_the_sensor_records_each_shot_with_the_rail_and_the_verdict(
+    tmp_path: Path, tiny_onnx: Path
+) -> None:
+    from evcatcher.testing.fuzzing import stack_overrides
+    from services.sensor.dataset.format import open_dataset
+
+    out = tmp_path / "shots"
+    overrides = [
+        *stack_overrides(free_port(), tiny_onnx),
+        'hosts.local.services=["sensor", "infer", "estimate", "actuate"]',
+        f'record.dir="{out}"',
+        "record.shots=2",
+    ]
+    keys = Keys("sim")
+    with running(overrides, tmp_path=tmp_path) as host:
+        assert host.router is not None
+        results = Collector(host.router, keys.result, ShotResult)
+        commands = Collector(host.router, keys.rail_command, RailCommand)
+        fire = host.router.declare_publisher(keys.fire)
+        # Three shots: the recorder stops at record.shots.
+        for shot_id in (2, 3, 4):
+            fire.put(encode(FireShot(shot_id=shot_id, seed=0)))
+
+            def judged(items: list[ShotResult], n: int = shot_id) -> bool:
+                return any(r.shot_id == n for r in items)
+
+            assert results.wait(judged, 30.0)
+        deadline = time.monotonic() + 15.0
+        while time.monotonic() < deadline and not (out / "collect.json").is_file():
+            time.sleep(0.2)
+        time.sleep(1.5)  # the window (0.8 s) after the last recorded shot
+    dataset = open_dataset(out)
+    assert len(dataset) == 2
+    judged = {r.shot_id: r for r in results.items}
+    targets = {c.shot_id: c.target_x_m for c in commands.items}
+    for index, shot_id in enumerate((2, 3)):
+        record = dataset.shot(index)
+        assert record.verdict == ("caught" if judged[shot_id].caught else "missed")
+        assert record.events.size > 1000
+        assert record.impact_t_us == -1  # unlabelled: `dataset autolabel` labels it
+        assert record.rail_t_us is not None
+        assert record.rail_x_m is not None
+        assert record.rail_t_us.size >= 5
+        assert np.all(np.diff(record.rail_t_us) > 0)
+        assert record.rail_t_us[0] >= record.trigger_us - 200_000
+        # The carriage went to the position record nearest the command's target.
+        reached = np.abs(record.rail_x_m - targets[shot_id]).min()
+        assert reached <= 0.011, (reached, targets[shot_id])  # records are 20 mm apart

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
+import numpy.typing as npt
 from tqdm import tqdm
 
 from services.sensor.dataset.format import DatasetWriter, ShotRecord
@@ -37,7 +38,8 @@ from shared.errors import EvcatcherError
 from shared.messages import ShotTruth
 
 REPORT_NAME = "collect.json"
-Verdict = Literal["caught", "missed", "none"]
+# The operator's answer: a verdict, or "none" for no answer.
+Answer = Literal["caught", "missed", "none"]
 # A read that delivers nothing for this long while a shot is awaited ends the collection.
 _STALL_S = 30.0
 
@@ -59,46 +61,103 @@ class CollectSummary:
         return f"{self.path} holds {self.shots} shots ({self.added} collected by this run)"
 
 
-def _unlabelled(index: int, events: Events, trigger: ShotTrigger, config: RigConfig) -> ShotRecord:
-    latency_us = round(config.launcher.trigger_latency_s * 1e6)
-    return ShotRecord(
-        index=index,
-        source="recording",
-        events=events,
-        t_launch_us=trigger.t_us - latency_us,
-        trigger_us=trigger.t_us,
-        mocap_t_us=np.zeros(0, dtype=np.int64),
-        mocap_pos_m=np.zeros((0, 3)),
-        mocap_valid=np.zeros(0, dtype=bool),
-        fit_coeffs=np.full((3, 3), math.nan),
-        impact_t_us=-1,
-        impact_x_m=math.nan,
-        impact_z_m=math.nan,
-    )
+@dataclass(frozen=True)
+class RailTrace:
+    """The carriage during one shot: t_us (R,) int64 rig clock, x_m (R,) float64."""
+
+    t_us: npt.NDArray[np.int64]
+    x_m: npt.NDArray[np.float64]
 
 
-def _entry(
-    record: ShotRecord,
-    shot_trigger: ShotTrigger,
-    truths: dict[int, ShotTruth],
-    verdict: Callable[[int], Verdict],
-) -> dict[str, Any]:
-    """The shot's line of collect.json: trigger, event count, verdict, simulator truth."""
-    entry: dict[str, Any] = {
-        "index": record.index,
-        "trigger_us": shot_trigger.t_us,
-        "events": int(record.events.shape[0]),
-        "verdict": verdict(record.index),
-    }
-    truth = truths.pop(shot_trigger.shot_id, None) if shot_trigger.shot_id is not None else None
-    if truth is not None:
-        entry["truth"] = {
-            "impact_x_m": truth.impact_x_m,
-            "impact_z_m": truth.impact_z_m,
-            "impact_us": truth.impact_us,
-            "speed_mps": truth.speed_mps,
+class ShotLog:
+    """A dataset that shots are collected into, and its OUT/collect.json.
+
+    Both are rewritten after every shot, so an interrupted collection keeps the shots it
+    finished, and a new ShotLog on the same directory appends to them (`len` counts them).
+    """
+
+    def __init__(self, out: Path | str, *, config: RigConfig) -> None:
+        self.path = Path(out)
+        self.config = config
+        camera = Camera.from_settings(config.camera, rig_seed=config.seed)
+        self._writer = DatasetWriter(
+            self.path,
+            rig=config,
+            camera=camera.to_dict(),
+            seed=None,
+            created_by="evcatcher collect",
+            append=True,
+        )
+        self._entries = _entries(self.path / REPORT_NAME)[: len(self._writer)]
+        self.already = len(self._writer)
+
+    def __len__(self) -> int:
+        return len(self._writer)
+
+    def add(
+        self,
+        events: Events,
+        trigger: ShotTrigger,
+        *,
+        truth: ShotTruth | None = None,
+        answer: Answer = "none",
+        rail: RailTrace | None = None,
+    ) -> ShotRecord:
+        """Write one shot (unlabelled: `dataset autolabel` labels it) and its report line."""
+        latency_us = round(self.config.launcher.trigger_latency_s * 1e6)
+        record = self._writer.add(
+            ShotRecord(
+                index=len(self._writer),
+                source="recording",
+                events=events,
+                t_launch_us=trigger.t_us - latency_us,
+                trigger_us=trigger.t_us,
+                mocap_t_us=np.zeros(0, dtype=np.int64),
+                mocap_pos_m=np.zeros((0, 3)),
+                mocap_valid=np.zeros(0, dtype=bool),
+                fit_coeffs=np.full((3, 3), math.nan),
+                impact_t_us=-1,
+                impact_x_m=math.nan,
+                impact_z_m=math.nan,
+                rail_t_us=None if rail is None else rail.t_us,
+                rail_x_m=None if rail is None else rail.x_m,
+                verdict=None if answer == "none" else answer,
+            )
+        )
+        self._writer.close()  # the manifest after every shot: an interruption keeps them
+        entry: dict[str, Any] = {
+            "index": record.index,
+            "trigger_us": trigger.t_us,
+            "events": int(events.shape[0]),
+            "verdict": answer,
         }
-    return entry
+        if rail is not None:
+            entry["rail_samples"] = int(rail.t_us.shape[0])
+        if truth is not None:
+            entry["truth"] = {
+                "impact_x_m": truth.impact_x_m,
+                "impact_z_m": truth.impact_z_m,
+                "impact_us": truth.impact_us,
+                "speed_mps": truth.speed_mps,
+            }
+        self._entries.append(entry)
+        (self.path / REPORT_NAME).write_text(json.dumps({"shots": self._entries}, indent=1))
+        return record
+
+
+def _entries(report: Path) -> list[dict[str, Any]]:
+    """The shots of an existing collect.json (none if there is no file)."""
+    if not report.is_file():
+        return []
+    try:
+        shots = json.loads(report.read_text())["shots"]
+    except (ValueError, KeyError, TypeError) as error:
+        raise CollectError(
+            f"{report} is corrupt ({error}): move it away to collect into this dataset"
+        ) from None
+    if not isinstance(shots, list):
+        raise CollectError(f"{report} is corrupt: 'shots' is not a list")
+    return shots
 
 
 def collect_shots(
@@ -110,32 +169,18 @@ def collect_shots(
     shots: int,
     window_s: float,
     seed: int = 0,
-    verdict: Callable[[int], Verdict] = lambda _: "none",
+    verdict: Callable[[int], Answer] = lambda _: "none",
     progress: bool = True,
     stall_s: float = _STALL_S,
 ) -> CollectSummary:
     """Collect shots into `out` until it holds `shots` (module docstring).
 
-    verdict(index) is asked after each shot is written (an operator's answer, or "none").
+    verdict(index) is asked as each shot completes, before it is written (an operator's
+    answer, or "none").
     """
     if shots < 1:
         raise CollectError(f"shots must be at least 1, got {shots}")
-    out = Path(out)
-    camera = Camera.from_settings(config.camera, rig_seed=config.seed)
-    writer = DatasetWriter(
-        out,
-        rig=config,
-        camera=camera.to_dict(),
-        seed=None,
-        created_by="evcatcher collect",
-        append=True,
-    )
-    report_path = out / REPORT_NAME
-    entries: list[dict[str, Any]] = (
-        json.loads(report_path.read_text())["shots"] if report_path.is_file() else []
-    )
-    entries = entries[: len(writer)]
-    already = len(writer)
+    log = ShotLog(out, config=config)
     truths: dict[int, ShotTruth] = {}
     source.on_truth = lambda truth: truths.__setitem__(truth.shot_id, truth)
     lead_us = round(config.events.lead_s * 1e6)
@@ -146,16 +191,16 @@ def collect_shots(
     idle_s = 0.0
     bar = tqdm(
         total=shots,
-        initial=already,
+        initial=log.already,
         desc="shots",
         unit="shot",
         file=sys.stderr,
         disable=not progress,
     )
     try:
-        while len(writer) < shots:
+        while len(log) < shots:
             if source.can_fire and not fired and not pending:
-                fired = source.fire(len(writer), seed)
+                fired = source.fire(len(log), seed)
             batch = source.read(0.1)
             idle_s = 0.0 if batch.events.size or batch.triggers else idle_s + 0.1
             if idle_s > stall_s:
@@ -171,18 +216,17 @@ def collect_shots(
                 events = np.concatenate(buffer) if buffer else empty_events()
                 t = events["t_us"]
                 inside = (t >= shot_trigger.t_us - lead_us) & (t < shot_trigger.t_us + window_us)
-                record = writer.add(_unlabelled(len(writer), events[inside], shot_trigger, config))
-                writer.close()  # the manifest after every shot: an interruption keeps them
-                entry = _entry(record, shot_trigger, truths, verdict)
-                entries.append(entry)
-                report_path.write_text(json.dumps({"shots": entries}, indent=1))
+                truth = (
+                    None if shot_trigger.shot_id is None else truths.pop(shot_trigger.shot_id, None)
+                )
+                log.add(events[inside], shot_trigger, truth=truth, answer=verdict(len(log)))
                 fired = False
                 bar.update(1)
-                if len(writer) >= shots:
+                if len(log) >= shots:
                     break
             # Keep only what a pending or next shot can still need.
             keep_from = (pending[0].t_us if pending else batch.until_us) - lead_us
             buffer = [chunk for chunk in buffer if chunk.size and chunk["t_us"][-1] >= keep_from]
     finally:
         bar.close()
-    return CollectSummary(path=out, shots=len(writer), added=len(writer) - already)
+    return CollectSummary(path=log.path, shots=len(log), added=len(log) - log.already)

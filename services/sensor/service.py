@@ -23,6 +23,7 @@ import numpy as np
 
 from services.sensor.events import Events
 from services.sensor.pipeline import BehiFrame, BehiPipeline
+from services.sensor.recorder import ShotRecorder
 from services.sensor.sources.base import EventSource, ShotTrigger, SourceBatch, SourceError
 from services.sensor.sources.registry import open_source
 from services.sensor.triggers.base import TriggerInput
@@ -30,7 +31,7 @@ from services.sensor.triggers.registry import open_trigger
 from shared import topology
 from shared.cli import service_arguments
 from shared.config import ReplaySettings, RigConfig, behis_per_shot, settings_as
-from shared.messages import FireShot, ShotStart, Stamps
+from shared.messages import FireShot, ShotStart, ShotTruth, Stamps
 from shared.runtime import ServiceRuntime
 from shared.session import now_ns, wait_for_liveliness
 
@@ -45,8 +46,12 @@ _MAX_WAIT_S = 0.002
 
 
 def play_span_us(config: RigConfig) -> int:
-    """How long after its trigger a shot has BEHIs to make (what the simulator plays)."""
-    return behis_per_shot(config.estimate.mode, config.behi) * round(config.behi.period_s * 1e6)
+    """How long after its trigger the simulator plays a shot: its BEHIs' span, or the
+    recorder's window (`[record]`) if that is longer."""
+    span_us = behis_per_shot(config.estimate.mode, config.behi) * round(config.behi.period_s * 1e6)
+    if config.record.dir is not None:
+        span_us = max(span_us, round(config.record.window_s * 1e6))
+    return span_us
 
 
 class SensorService:
@@ -71,8 +76,13 @@ class SensorService:
         self._start_pub = runtime.publisher(topology.SHOT_START)
         self._truth_pub = runtime.publisher(topology.TRUTH)
         self.source = source or open_source(config, play_us=play_span_us(config))
-        self.source.on_truth = self._truth_pub.put
+        self.source.on_truth = self._on_truth
         self.trigger = trigger or open_trigger(config, self.source)
+        # `[record]`: every shot written into a dataset with the rail's state and the verdict.
+        self.recorder = ShotRecorder(config, config.record) if config.record.dir else None
+        if self.recorder is not None:
+            runtime.subscribe(topology.RAIL_STATE, self.recorder.on_rail_state)
+            runtime.subscribe(topology.RESULT, self.recorder.on_result)
         self.error: SourceError | None = None
         self._history: deque[Events] = deque()
         self._next_shot_id = 0
@@ -86,6 +96,11 @@ class SensorService:
         if not self.source.fire(request.shot_id, request.seed):
             self.runtime.count("dropped", self.runtime.keys.fire)
             log.warning("shot %d: the launcher is busy, request dropped", request.shot_id)
+
+    def _on_truth(self, truth: ShotTruth) -> None:
+        if self.recorder is not None:
+            self.recorder.on_truth(truth)
+        self._truth_pub.put(truth)
 
     def _publish(self, frame: BehiFrame) -> None:
         stamps = Stamps(event_ns=max(frame.end_us, 0) * 1000, behi_ns=now_ns())
@@ -108,6 +123,8 @@ class SensorService:
         shot_id = self._next_shot_id if trigger.shot_id is None else trigger.shot_id
         self._next_shot_id = shot_id + 1
         self.pipeline.trigger(shot_id, trigger.t_us)
+        if self.recorder is not None:
+            self.recorder.on_trigger(trigger, shot_id)
         self._start_pub.put(
             ShotStart(
                 shot_id=shot_id, trigger_us=trigger.t_us, source=trigger.kind, wall_ns=now_ns()
@@ -134,6 +151,8 @@ class SensorService:
         if not triggers and self.pipeline.open:
             self.pipeline.feed(batch.events)
         self._advance(batch.until_us)
+        if self.recorder is not None:
+            self.recorder.on_events(batch.events, batch.until_us)
         if batch.ended and not self._ended:
             self._ended = True
             log.info("%s: the replay has ended", self.source.name)
@@ -174,6 +193,8 @@ class SensorService:
 
     def close(self) -> None:
         self._thread.join(timeout=2.0)
+        if self.recorder is not None:
+            self.recorder.close()
         self.trigger.close()
         self.source.close()
 

@@ -28,6 +28,7 @@ from shared.config.infer import InferSettings
 from shared.config.network import HostSettings
 from shared.config.physics import BallSettings, FlightSettings, LauncherSettings
 from shared.config.sensor import (
+    RecordSettings,
     SimSourceSettings,
     SourceSettings,
     SourceTriggerSettings,
@@ -63,6 +64,7 @@ class RigConfig(Settings):
     actuate: SerializeAsAny[ActuateSettings] = SimActuateSettings()
     source: SerializeAsAny[SourceSettings] = SimSourceSettings()
     trigger: SerializeAsAny[TriggerSettings] = SourceTriggerSettings()
+    record: RecordSettings = RecordSettings()
     hosts: dict[str, HostSettings] = Field(default_factory=lambda: {"local": HostSettings()})
 
     @model_validator(mode="before")

@@ -237,3 +237,18 @@ class GpioTriggerSettings(TriggerSettings):
     holdoff_s: float = Field(0.100, ge=0, le=60.0)
     # The kernel's timestamp clock; monotonic timestamps are mapped onto the wall clock.
     event_clock: Literal["monotonic", "realtime"] = "monotonic"
+
+
+class RecordSettings(Settings):
+    """`[record]`: the sensor service writes every shot it streams into a dataset, with the
+    rail's state and the judge's verdict, while the stack catches it (docs/bringup.md)."""
+
+    # The dataset directory, appended to (None: nothing is recorded).
+    dir: str | None = Field(None, min_length=1, max_length=4096)
+    # Seconds of events kept after each trigger (and events.lead_s before it).
+    window_s: float = Field(0.8, ge=0.05, le=5.0)
+    # For a shot with a judge (a simulated one: its truth came with it), how long past the
+    # window to wait for the verdict before writing the shot without one.
+    verdict_wait_s: float = Field(1.0, ge=0.0, le=10.0)
+    # Stop recording once the dataset holds this many shots (None: no limit).
+    shots: int | None = Field(None, ge=1, le=1_000_000)

@@ -43,6 +43,9 @@ PARTIAL_SUFFIX = ".partial"
 log = logging.getLogger("evcatcher.dataset")
 
 Source = Literal["sim", "recording"]
+# A shot's outcome as the judge or an operator gave it.
+Verdict = Literal["caught", "missed"]
+VERDICTS: tuple[Verdict, ...] = ("caught", "missed")
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 BoolArray = npt.NDArray[np.bool_]
@@ -94,6 +97,10 @@ class ShotRecord:
     autolabel_t_us: (L,) int64 and autolabel_pos_m: (L, 3) float64, the flight fitted to the
     shot's own events (`dataset autolabel`), and autolabel: its parameters and quality
     figures by name; all three None for a shot labelled otherwise.
+    rail_t_us: (R,) int64 and rail_x_m: (R,) float64, the carriage's position as the rail
+    reported it during the shot (a shot recorded by the sensor service while the stack
+    caught it), both None where the rail was not recorded.
+    verdict: "caught" or "missed" (the judge's or an operator's), None where none was given.
     """
 
     index: int
@@ -115,13 +122,18 @@ class ShotRecord:
     autolabel_t_us: IntArray | None = None
     autolabel_pos_m: FloatArray | None = None
     autolabel: dict[str, float] | None = None
+    rail_t_us: IntArray | None = None
+    rail_x_m: FloatArray | None = None
+    verdict: Verdict | None = None
 
     def summary(self, file: str) -> dict[str, Any]:
         """The manifest's line for this shot (`file` relative to the dataset directory)."""
-        sensor = {} if self.sensor is None else {"sensor": dict(self.sensor)}
+        extra: dict[str, Any] = {} if self.sensor is None else {"sensor": dict(self.sensor)}
         if self.autolabel is not None:
-            sensor["autolabel"] = dict(self.autolabel)
-        return sensor | {
+            extra["autolabel"] = dict(self.autolabel)
+        if self.verdict is not None:
+            extra["verdict"] = self.verdict
+        return extra | {
             "index": self.index,
             "file": file,
             "source": self.source,
@@ -189,6 +201,10 @@ _AUTOLABEL_SCHEMA: dict[str, tuple[np.dtype[Any], tuple[int | str, ...]]] = {
     "autolabel_t_us": (np.dtype(np.int64), ("L",)),
     "autolabel_pos_m": (np.dtype(np.float64), ("L", 3)),
 }
+_RAIL_SCHEMA: dict[str, tuple[np.dtype[Any], tuple[int | str, ...]]] = {
+    "rail_t_us": (np.dtype(np.int64), ("R",)),
+    "rail_x_m": (np.dtype(np.float64), ("R",)),
+}
 # The drawn sensor parameters: names (S,) unicode and values (S,) float64, both or neither;
 # the same for the auto-label's parameters and quality figures.
 _SENSOR_ARRAYS = ("sensor_names", "sensor_values")
@@ -212,7 +228,9 @@ def _arrays_of(record: ShotRecord) -> dict[str, npt.NDArray[Any]]:
             "autolabel_t_us": record.autolabel_t_us,
             "autolabel_pos_m": record.autolabel_pos_m,
         }
-    schema = _SCHEMA | _TRUTH_SCHEMA | _FRAMES_SCHEMA | _AUTOLABEL_SCHEMA
+    if record.rail_t_us is not None and record.rail_x_m is not None:
+        fields |= {"rail_t_us": record.rail_t_us, "rail_x_m": record.rail_x_m}
+    schema = _SCHEMA | _TRUTH_SCHEMA | _FRAMES_SCHEMA | _AUTOLABEL_SCHEMA | _RAIL_SCHEMA
     arrays = {name: np.asarray(value, dtype=schema[name][0]) for name, value in fields.items()}
     for (names, values), table in (
         (_SENSOR_ARRAYS, record.sensor),
@@ -223,6 +241,8 @@ def _arrays_of(record: ShotRecord) -> dict[str, npt.NDArray[Any]]:
                 names: np.array(list(table), dtype=np.str_),
                 values: np.array(list(table.values()), dtype=np.float64),
             }
+    if record.verdict is not None:
+        arrays["verdict"] = np.array(record.verdict)
     return arrays | {
         "source": np.array(record.source),
         "events": np.ascontiguousarray(record.events),
@@ -240,6 +260,8 @@ def _problems(arrays: Mapping[str, npt.NDArray[Any]]) -> list[str]:
         schema |= _FRAMES_SCHEMA
     if any(name in arrays for name in _AUTOLABEL_SCHEMA):
         schema |= _AUTOLABEL_SCHEMA
+    if any(name in arrays for name in _RAIL_SCHEMA):
+        schema |= _RAIL_SCHEMA
     for name, (dtype, shape) in schema.items():
         array = arrays.get(name)
         if array is None:
@@ -261,6 +283,10 @@ def _problems(arrays: Mapping[str, npt.NDArray[Any]]) -> list[str]:
     source = str(arrays["source"]) if "source" in arrays else None
     if source not in ("sim", "recording"):
         problems.append(f"source is {source!r}, expected 'sim' or 'recording'")
+    if "verdict" in arrays and str(arrays["verdict"]) not in VERDICTS:
+        problems.append(
+            f"verdict is {str(arrays['verdict'])!r}, expected one of {', '.join(VERDICTS)}"
+        )
     events = arrays.get("events")
     if not problems and events is not None and events.size and np.any(np.diff(events["t_us"]) < 0):
         problems.append("events are not sorted by time")
@@ -332,6 +358,12 @@ def _value(array: npt.NDArray[Any]) -> Any:
     return array.item() if array.ndim == 0 else array
 
 
+def _verdict(data: Mapping[str, npt.NDArray[Any]]) -> Verdict | None:
+    if "verdict" not in data:
+        return None
+    return "caught" if str(data["verdict"]) == "caught" else "missed"
+
+
 def read_shot(path: Path | str) -> ShotRecord:
     """Read one shot file; raise DatasetError naming the file and what is wrong with it."""
     path = Path(path)
@@ -357,6 +389,9 @@ def read_shot(path: Path | str) -> ShotRecord:
             if "sensor_names" in data
             else None
         ),
+        rail_t_us=data.get("rail_t_us"),
+        rail_x_m=data.get("rail_x_m"),
+        verdict=_verdict(data),
         autolabel_t_us=data.get("autolabel_t_us"),
         autolabel_pos_m=data.get("autolabel_pos_m"),
         autolabel=(

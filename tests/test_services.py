@@ -405,10 +405,10 @@ def test_the_sensor_records_each_shot_with_the_rail_and_the_verdict(
         for shot_id in (2, 3, 4):
             fire.put(encode(FireShot(shot_id=shot_id, seed=0)))
 
-            def judged(items: list[ShotResult], n: int = shot_id) -> bool:
+            def has_result(items: list[ShotResult], n: int = shot_id) -> bool:
                 return any(r.shot_id == n for r in items)
 
-            assert results.wait(judged, 30.0)
+            assert results.wait(has_result, 30.0)
         deadline = time.monotonic() + 15.0
         while time.monotonic() < deadline and not (out / "collect.json").is_file():
             time.sleep(0.2)

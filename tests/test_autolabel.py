@@ -207,3 +207,13 @@ def test_cli_labels_a_dataset_and_reports(
     report = json.loads((out / "autolabel.json").read_text())
     assert [e["status"] for e in report["shots"]] == ["labelled", "labelled"]
     assert all(abs(e["error"]["impact_t_ms"]) < 12.0 for e in report["shots"])
+
+
+def test_a_faint_ball_is_refused(shots: tuple[Camera, list[ShotRecord]]) -> None:
+    camera, records = shots
+    record = records[0]
+    # The ball's events in one 2 ms window of three: no gap long enough to be an occlusion.
+    window = (record.events["t_us"] - record.t_launch_us) // 2000
+    faint = dataclasses.replace(record, events=record.events[window % 3 == 0])
+    reason = _refusal(faint, camera)
+    assert reason.startswith("ball faint: seen in"), reason

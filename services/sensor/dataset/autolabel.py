@@ -10,7 +10,8 @@ Per shot (offline, non-causal: the whole flight is known):
    flight refitted until the inliers settle;
 3. checks, each of which refuses the shot with its reason: the ball not found or lost before
    it leaves the view, a gap in the middle of the track (occlusion), a second ball-sized blob
-   beside the ball in many windows (two balls), a poor fit;
+   beside the ball in many windows (two balls), a track missing the ball in many of the
+   windows it was in view (ball faint), a poor fit;
 4. the labels as the generator writes them: `fit_coeffs` the least-squares parabola per axis
    through the fitted flight from launch to impact, `impact_*` the fitted flight's own
    crossing of the rail plane; the fit itself (`autolabel_t_us`, `autolabel_pos_m`) and its
@@ -77,6 +78,10 @@ LOST_GAP_S = 0.03
 # A gap in the middle of the track this long is an occlusion (the far ball may fade out for a
 # few windows at a high threshold; a person or an object covers it for longer).
 OCCLUSION_GAP_S = 0.045
+# A track that holds the ball in fewer of the windows it was in view than this is refused:
+# on 90 simulated shots with sensor ranges the three below 0.7 missed by 110-180 mm, the
+# others by a median of 34.
+MIN_COVERAGE = 0.7
 # Two balls: a second blob of the ball's size, away from it, in this share of its windows.
 SECOND_BALL_SHARE = 0.3
 # A fit whose impact is this uncertain (1 sigma, m or s) or whose RMS residual is this large
@@ -321,6 +326,13 @@ def _checked(
             f"{1e3 * leaves_s:.0f} ms"
         )
     _check_second_ball(blobs, inliers)
+    windows_seen = int(np.round((min(leaves_s, last) - first) / blobs.window_s)) + 1
+    coverage = float(min(1.0, inliers.size / max(windows_seen, 1)))
+    if coverage < MIN_COVERAGE:
+        raise AutolabelError(
+            f"ball faint: seen in {100 * coverage:.0f} % of the {windows_seen} windows it was "
+            f"in view (need {100 * MIN_COVERAGE:.0f} %)"
+        )
     sigma = SIGMA_SCALE * fit.impact_sigma
     if (
         fit.rms_px > MAX_RMS_PX
@@ -331,12 +343,11 @@ def _checked(
             f"poor fit: RMS residual {fit.rms_px:.1f} px, impact sigma x {1e3 * sigma[0]:.1f} mm, "
             f"z {1e3 * sigma[1]:.1f} mm, t {1e3 * sigma[2]:.1f} ms"
         )
-    windows_seen = int(np.round((min(leaves_s, last) - first) / blobs.window_s)) + 1
     return ShotLabel(
         fit=fit,
         t_launch_us=t_launch_us,
         windows=int(inliers.size),
-        coverage=float(min(1.0, inliers.size / max(windows_seen, 1))),
+        coverage=coverage,
         first_t_s=first,
         last_t_s=last,
     )

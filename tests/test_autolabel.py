@@ -19,6 +19,7 @@ from services.sensor.dataset.autolabel import (
 from services.sensor.dataset.flightfit import FlightModel
 from services.sensor.dataset.format import (
     ShotRecord,
+    Verdict,
     labels_at,
     open_dataset,
     read_shot,
@@ -217,3 +218,27 @@ def test_a_faint_ball_is_refused(shots: tuple[Camera, list[ShotRecord]]) -> None
     faint = dataclasses.replace(record, events=record.events[window % 3 == 0])
     reason = _refusal(faint, camera)
     assert reason.startswith("ball faint: seen in"), reason
+
+
+def test_a_label_the_recorded_verdict_contradicts_is_refused(
+    shots: tuple[Camera, list[ShotRecord]],
+) -> None:
+    camera, records = shots
+    record = records[0]
+    assert record.truth is not None
+    t_us = record.trigger_us + np.arange(0, 800_000, 10_000, dtype=np.int64)
+
+    def recorded(carriage_x_m: float, verdict: Verdict) -> ShotRecord:
+        return dataclasses.replace(
+            record, rail_t_us=t_us, rail_x_m=np.full(t_us.shape, carriage_x_m), verdict=verdict
+        )
+
+    # The carriage under the ball and the shot caught: the verdict agrees with the label.
+    x_m = float(record.truth.impact_m[0])
+    label = label_shot(recorded(x_m, "caught"), rig=RIG, camera=camera)
+    assert label.fit.rms_px < 3.0
+    # The same label, recorded as missed by that carriage, or caught by one 300 mm away.
+    assert _refusal(recorded(x_m, "missed"), camera).startswith("contradicts the verdict")
+    reason = _refusal(recorded(x_m + 0.3, "caught"), camera)
+    assert reason.startswith("contradicts the verdict: the shot was caught"), reason
+    assert "of the ball" in reason

@@ -6,11 +6,12 @@ import numpy as np
 import pytest
 
 from services.actuate.baselines import oracle_target_index, random_target_index
-from services.actuate.judge import judge, judge_shot
+from services.actuate.judge import judge_shot
 from services.actuate.rails.base import RailBusyError
 from services.actuate.rails.plan import SHOT_HISTORY
 from services.actuate.rails.sim import SimRail
 from services.actuate.records import PositionRecords, RecordIndexError
+from shared.catch import judge
 from shared.config import BallSettings, RailSettings
 from shared.errors import EvcatcherError
 

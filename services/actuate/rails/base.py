@@ -17,9 +17,9 @@ from typing import Protocol
 
 import numpy.typing as npt
 
-from services.actuate.judge import CatchResult
 from services.actuate.planner import FloatArray
 from services.actuate.records import PositionRecords
+from shared.catch import CatchResult
 from shared.config import BallSettings, RailSettings
 from shared.errors import EvcatcherError
 

@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import numpy.typing as npt
 
-from services.actuate.judge import CatchResult, judge_shot
+from services.actuate.judge import judge_shot
 from services.actuate.rails.base import CatchJudge
 from services.actuate.rails.plan import RailPlan
+from shared.catch import CatchResult
 from shared.config import BallSettings, RigConfig
 
 

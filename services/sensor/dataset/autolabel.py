@@ -11,7 +11,8 @@ Per shot (offline, non-causal: the whole flight is known):
 3. checks, each of which refuses the shot with its reason: the ball not found or lost before
    it leaves the view, a gap in the middle of the track (occlusion), a second ball-sized blob
    beside the ball in many windows (two balls), a track missing the ball in many of the
-   windows it was in view (ball faint), a poor fit;
+   windows it was in view (ball faint), a poor fit, and for a shot recorded with the rail's
+   positions and the judge's verdict (`[record]`), a label the verdict contradicts;
 4. the labels as the generator writes them: `fit_coeffs` the least-squares parabola per axis
    through the fitted flight from launch to impact, `impact_*` the fitted flight's own
    crossing of the rail plane; the fit itself (`autolabel_t_us`, `autolabel_pos_m`) and its
@@ -62,6 +63,7 @@ from services.sensor.dataset.track import (
 )
 from services.sensor.sim.camera import Camera
 from services.sensor.sim.mocap import MocapTrack, fit_trajectory
+from shared.catch import judge
 from shared.config import RigConfig
 from shared.errors import EvcatcherError
 
@@ -223,7 +225,9 @@ def label_shot(record: ShotRecord, *, rig: RigConfig, camera: Camera, seed: int 
         launch_sigma_ms=launch_sigma_ms,
         radius_rel_sigma=RADIUS_REL_SIGMA,
     )
-    return _checked(fit, blobs, inliers, camera=camera, t_launch_us=t_launch_us)
+    label = _checked(fit, blobs, inliers, camera=camera, t_launch_us=t_launch_us)
+    _check_verdict(label, record, rig)
+    return label
 
 
 def _inside(blobs: Blobs, camera: Camera) -> npt.NDArray[np.bool_]:
@@ -351,6 +355,35 @@ def _checked(
         first_t_s=first,
         last_t_s=last,
     )
+
+
+def _check_verdict(label: ShotLabel, record: ShotRecord, rig: RigConfig) -> None:
+    """AutolabelError if the shot's recorded verdict contradicts the label.
+
+    A shot recorded while the stack caught it (`[record]`) holds the carriage's positions and
+    the judge's verdict: the labelled impact, judged against the carriage where it was at the
+    labelled impact time by the judge's own rule (shared/catch.py), must give that verdict.
+    """
+    if record.verdict is None or record.rail_t_us is None or record.rail_x_m is None:
+        return
+    if record.rail_t_us.size == 0:
+        return
+    impact_us = label.t_launch_us + label.fit.impact_t_s * 1e6
+    carriage_x_m = float(np.interp(impact_us, record.rail_t_us, record.rail_x_m))
+    result = judge(
+        ball_impact_m=label.fit.impact_m,
+        impact_t_s=impact_us * 1e-6,
+        carriage_x_m=carriage_x_m,
+        rail=rig.rail,
+        ball=rig.ball,
+    )
+    if result.caught != (record.verdict == "caught"):
+        x_mm, z_mm = 1e3 * label.fit.impact_m[0], 1e3 * label.fit.impact_m[2]
+        raise AutolabelError(
+            f"contradicts the verdict: the shot was {record.verdict}, but the labelled impact "
+            f"(x {x_mm:.0f} mm, z {z_mm:.0f} mm) with the carriage at "
+            f"{1e3 * carriage_x_m:.0f} mm is {result.reason}"
+        )
 
 
 def _check_second_ball(blobs: Blobs, inliers: npt.NDArray[np.int64]) -> None:

@@ -84,6 +84,9 @@ OCCLUSION_GAP_S = 0.045
 # on 90 simulated shots with sensor ranges the three below 0.7 missed by 110-180 mm, the
 # others by a median of 34.
 MIN_COVERAGE = 0.7
+# A recorded verdict contradicts a label only by more than this (m, on every side of the net):
+# the label's own error (median |x| 7-12 mm) and the rail trace's sampling.
+VERDICT_MARGIN_M = 0.02
 # Two balls: a second blob of the ball's size, away from it, in this share of its windows.
 SECOND_BALL_SHARE = 0.3
 # A fit whose impact is this uncertain (1 sigma, m or s) or whose RMS residual is this large
@@ -362,7 +365,9 @@ def _check_verdict(label: ShotLabel, record: ShotRecord, rig: RigConfig) -> None
 
     A shot recorded while the stack caught it (`[record]`) holds the carriage's positions and
     the judge's verdict: the labelled impact, judged against the carriage where it was at the
-    labelled impact time by the judge's own rule (shared/catch.py), must give that verdict.
+    labelled impact time by the judge's own rule (shared/catch.py), must give that verdict
+    with the net VERDICT_MARGIN_M larger on every side for a catch (smaller for a miss): a
+    label a few millimetres off a ball that grazed the rim is no contradiction.
     """
     if record.verdict is None or record.rail_t_us is None or record.rail_x_m is None:
         return
@@ -370,14 +375,23 @@ def _check_verdict(label: ShotLabel, record: ShotRecord, rig: RigConfig) -> None
         return
     impact_us = label.t_launch_us + label.fit.impact_t_s * 1e6
     carriage_x_m = float(np.interp(impact_us, record.rail_t_us, record.rail_x_m))
+    caught = record.verdict == "caught"
+    margin = VERDICT_MARGIN_M if caught else -VERDICT_MARGIN_M
+    net = rig.rail.model_copy(
+        update={
+            "net_width_m": rig.rail.net_width_m + 2 * margin,
+            "net_height_m": rig.rail.net_height_m + 2 * margin,
+            "net_bottom_z_m": rig.rail.net_bottom_z_m - margin,
+        }
+    )
     result = judge(
         ball_impact_m=label.fit.impact_m,
         impact_t_s=impact_us * 1e-6,
         carriage_x_m=carriage_x_m,
-        rail=rig.rail,
+        rail=net,
         ball=rig.ball,
     )
-    if result.caught != (record.verdict == "caught"):
+    if result.caught != caught:
         x_mm, z_mm = 1e3 * label.fit.impact_m[0], 1e3 * label.fit.impact_m[2]
         raise AutolabelError(
             f"contradicts the verdict: the shot was {record.verdict}, but the labelled impact "

@@ -7,6 +7,8 @@ Opens [source] and [trigger] as the sensor service would (run it instead of the 
 camera has one reader), fires shots when the source is the simulated launcher, waits for the
 launcher's trigger otherwise, and writes each shot unlabelled (then `dataset autolabel`).
 Resumable: run it again on OUT to add shots until it holds N (services/sensor/collect.py).
+To record the carriage and the judge's verdict with each shot, run the stack with `[record]`
+set instead (services/sensor/recorder.py, docs/bringup.md).
 """
 
 from __future__ import annotations

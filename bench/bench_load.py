@@ -60,6 +60,8 @@ SHOT_EVERY_US = 130_000
 SIZE_PX = 32
 TICK_S = 0.001
 FLOOD_BEHIS = 5_000
+# How long the flood may take to drain before its counts are read anyway.
+DRAIN_TIMEOUT_S = 20.0
 TEMPLATE_EVENTS = 20_000  # events drawn once; each packet reuses a random slice of them
 
 
@@ -162,13 +164,29 @@ def _flood(
             )
         )
     published_ns = now_ns()
-    time.sleep(2.5)  # drained, and a fresh stats message
+    key, pkey = keys.behi, keys.prediction
+    # Drained: infer's stats (published once a second) account for every BEHI it took, in a
+    # message sent after its last answer; a loaded machine may take seconds to get there.
+    deadline = time.monotonic() + DRAIN_TIMEOUT_S
+    while True:
+        time.sleep(0.5)
+        with lock:
+            after = stats["infer"]
+        answered = max(predictions, default=published_ns)
+        took = after.received.get(key, 0) - before.received.get(key, 0)
+        settled = took == (
+            after.published.get(pkey, 0)
+            - before.published.get(pkey, 0)
+            + after.dropped.get(key, 0)
+            - before.dropped.get(key, 0)
+            + after.dropped.get(pkey, 0)
+            - before.dropped.get(pkey, 0)
+        )
+        fresh = after.wall_ns > answered and now_ns() - published_ns > 2.5e9
+        if (settled and fresh) or time.monotonic() > deadline:
+            break
     subscriber.undeclare()
-    with lock:
-        after = stats["infer"]
-    key = keys.behi
     malformed = (after.malformed or {}).get(key, 0) - (before.malformed or {}).get(key, 0)
-    pkey = keys.prediction
     return {
         "not_finite": after.dropped.get(pkey, 0) - before.dropped.get(pkey, 0),
         "published": after.published.get(pkey, 0) - before.published.get(pkey, 0),

@@ -12,7 +12,7 @@ from evcatcher.cli import main
 from services.sensor.collect import CollectError, ShotLog, collect_shots
 from services.sensor.dataset.format import open_dataset
 from services.sensor.dataset.generate import simulate_shot
-from services.sensor.events import empty_events
+from services.sensor.events import EVENT_DTYPE, Events, empty_events
 from services.sensor.sim.camera import Camera
 from services.sensor.sources.base import EventSource, SourceBatch
 from services.sensor.triggers.base import TriggerInput
@@ -95,3 +95,67 @@ def test_a_corrupt_report_is_named_and_left_alone(tmp_path: Path) -> None:
         ShotLog(out, config=open_dataset(out).rig)
     assert report.read_text() == '{"shots": ['
     assert len(open_dataset(out)) == 1
+
+
+def _events_between(t0_us: int, t1_us: int, every_us: int = 1000) -> Events:
+    t = np.arange(t0_us, t1_us, every_us, dtype=np.int64)
+    events = np.zeros(t.shape, dtype=EVENT_DTYPE)
+    events["t_us"], events["x"], events["y"], events["p"] = t, 10, 20, 1
+    return events
+
+
+def test_the_recorder_waits_for_a_verdict_and_writes_what_is_open_at_the_end(
+    tmp_path: Path,
+) -> None:
+    from services.sensor.recorder import ShotRecorder
+    from services.sensor.sources.base import ShotTrigger
+    from shared.config import RecordSettings
+    from shared.messages import RailState, ShotResult, ShotTruth
+
+    out = tmp_path / "rec"
+    settings = RecordSettings(dir=str(out), window_s=0.1, verdict_wait_s=0.2)
+    recorder = ShotRecorder(RigConfig(), settings)
+    t0 = 10_000_000
+    truth = ShotTruth(
+        shot_id=5, speed_mps=10.0, impact_x_m=0.1, impact_z_m=0.2, impact_us=t0, trigger_us=t0
+    )
+    recorder.on_truth(truth)
+    recorder.on_trigger(ShotTrigger(t_us=t0), shot_id=5)
+    for k in range(12):
+        recorder.on_rail_state(
+            RailState(t_us=t0 - 60_000 + 20_000 * k, x_m=0.01 * k, v_mps=0.0, moving=False)
+        )
+    # The window (100 ms) has passed, the verdict not yet come: the judged shot waits.
+    recorder.on_events(_events_between(t0 - 100_000, t0 + 150_000), t0 + 150_000)
+    assert recorder.written == 0
+    recorder.on_result(
+        ShotResult(
+            shot_id=5,
+            caught=False,
+            reason="missed",
+            carriage_x_m=0.0,
+            impact_x_m=0.1,
+            target_x_m=None,
+            estimate_x_m=None,
+        )
+    )
+    recorder.on_events(_events_between(t0 + 150_000, t0 + 160_000), t0 + 160_000)
+    # An unjudged shot (no truth) opens and the stack stops before its window has passed.
+    recorder.on_trigger(ShotTrigger(t_us=t0 + 200_000), shot_id=6)
+    recorder.on_events(_events_between(t0 + 160_000, t0 + 240_000), t0 + 240_000)
+    recorder.close()
+    assert recorder.written == 2
+    dataset = open_dataset(out)
+    first, second = dataset.shot(0), dataset.shot(1)
+    assert first.verdict == "missed"
+    assert first.trigger_us == t0
+    # events.lead_s (50 ms) before the trigger to the window's end, one event per ms.
+    assert first.events["t_us"].min() == t0 - 50_000
+    assert first.events["t_us"].max() == t0 + 99_000
+    assert first.rail_t_us is not None
+    np.testing.assert_array_equal(first.rail_t_us, t0 - 40_000 + 20_000 * np.arange(7))
+    assert second.verdict is None
+    assert second.events["t_us"].max() == t0 + 239_000  # cut at the stop
+    report = json.loads((out / "collect.json").read_text())["shots"]
+    assert [e["verdict"] for e in report] == ["missed", "none"]
+    assert report[0]["truth"]["speed_mps"] == 10.0

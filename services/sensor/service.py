@@ -10,6 +10,9 @@ With the simulated source it is also the launcher: a `FireShot` request draws sh
 (seed, shot_id) exactly as `evcatcher dataset generate` would, simulates its events ahead of
 time, then plays them on the wall clock as a camera would deliver them: the trigger pulse at
 its time, and each BEHI as soon as its window has closed.
+
+With `[record]` set, every shot is also written into a dataset as it completes, with the
+rail's state and the judge's verdict (services/sensor/recorder.py).
 """
 
 from __future__ import annotations

@@ -165,6 +165,22 @@ def _flood(
         )
     published_ns = now_ns()
     key, pkey = keys.behi, keys.prediction
+
+    def counts(after: ServiceStats) -> dict[str, int]:
+        """What infer did with the flood: its stats now less its stats before it."""
+
+        def delta(table: str, name: str) -> int:
+            now, then = getattr(after, table) or {}, getattr(before, table) or {}
+            return int(now.get(name, 0) - then.get(name, 0))
+
+        return {
+            "received": delta("received", key),
+            "dropped": delta("dropped", key),
+            "malformed": delta("malformed", key),
+            "published": delta("published", pkey),
+            "not_finite": delta("dropped", pkey),
+        }
+
     # Drained: infer's stats (published once a second) account for every BEHI it took, in a
     # message sent after its last answer; a loaded machine may take seconds to get there.
     deadline = time.monotonic() + DRAIN_TIMEOUT_S
@@ -172,29 +188,16 @@ def _flood(
         time.sleep(0.5)
         with lock:
             after = stats["infer"]
+        took = counts(after)
+        settled = took["received"] == took["published"] + took["dropped"] + took["not_finite"]
         answered = max(predictions, default=published_ns)
-        took = after.received.get(key, 0) - before.received.get(key, 0)
-        settled = took == (
-            after.published.get(pkey, 0)
-            - before.published.get(pkey, 0)
-            + after.dropped.get(key, 0)
-            - before.dropped.get(key, 0)
-            + after.dropped.get(pkey, 0)
-            - before.dropped.get(pkey, 0)
-        )
         fresh = after.wall_ns > answered and now_ns() - published_ns > 2.5e9
         if (settled and fresh) or time.monotonic() > deadline:
             break
     subscriber.undeclare()
-    malformed = (after.malformed or {}).get(key, 0) - (before.malformed or {}).get(key, 0)
-    return {
-        "not_finite": after.dropped.get(pkey, 0) - before.dropped.get(pkey, 0),
-        "published": after.published.get(pkey, 0) - before.published.get(pkey, 0),
-        "malformed": malformed,
+    return took | {
         "sent": FLOOD_BEHIS,
         "publish_s": (published_ns - started_ns) / 1e9,
-        "received": after.received.get(key, 0) - before.received.get(key, 0),
-        "dropped": after.dropped.get(key, 0) - before.dropped.get(key, 0),
         "predictions": len(predictions),
         "lag_ms": (max(predictions, default=published_ns) - published_ns) / 1e6,
     }

@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import math
 import sys
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -88,7 +89,7 @@ class ShotLog:
             created_by="evcatcher collect",
             append=True,
         )
-        self._entries = _entries(self.path / REPORT_NAME)[: len(self._writer)]
+        self._entries = read_report(self.path)[: len(self._writer)]
         self.already = len(self._writer)
 
     def __len__(self) -> int:
@@ -145,8 +146,9 @@ class ShotLog:
         return record
 
 
-def _entries(report: Path) -> list[dict[str, Any]]:
-    """The shots of an existing collect.json (none if there is no file)."""
+def read_report(directory: Path | str) -> list[dict[str, Any]]:
+    """The shots of DIRECTORY/collect.json, one entry each (none if there is no file)."""
+    report = Path(directory) / REPORT_NAME
     if not report.is_file():
         return []
     try:
@@ -158,6 +160,57 @@ def _entries(report: Path) -> list[dict[str, Any]]:
     if not isinstance(shots, list):
         raise CollectError(f"{report} is corrupt: 'shots' is not a list")
     return shots
+
+
+class ShotWindows:
+    """The event chunks that triggered shots need, and those shots once their window passed.
+
+    A shot spans `lead_us` before its trigger to `window_us` after it. `feed` keeps a batch,
+    `open` adds a trigger, `due` is the oldest shot whose window the watermark has passed,
+    `take` removes it with the chunks that overlap it (`events_of` cuts them, off any hot path),
+    `trim` drops the chunks no open or later shot can need.
+    """
+
+    def __init__(self, *, lead_us: int, window_us: int) -> None:
+        self.lead_us, self.window_us = lead_us, window_us
+        self.pending: list[ShotTrigger] = []
+        self._chunks: deque[Events] = deque()
+
+    def feed(self, events: Events) -> None:
+        if events.size:
+            self._chunks.append(events)
+
+    def open(self, trigger: ShotTrigger) -> None:
+        self.pending.append(trigger)
+
+    def span_us(self, trigger: ShotTrigger) -> tuple[int, int]:
+        """[first, end) of the shot's events, rig-clock microseconds."""
+        return trigger.t_us - self.lead_us, trigger.t_us + self.window_us
+
+    def due(self, until_us: int) -> ShotTrigger | None:
+        if self.pending and until_us >= self.span_us(self.pending[0])[1]:
+            return self.pending[0]
+        return None
+
+    def take(self) -> tuple[ShotTrigger, list[Events]]:
+        trigger = self.pending.pop(0)
+        lo, hi = self.span_us(trigger)
+        chunks = [c for c in self._chunks if int(c["t_us"][-1]) >= lo and int(c["t_us"][0]) < hi]
+        return trigger, chunks
+
+    def events_of(self, trigger: ShotTrigger, chunks: list[Events]) -> Events:
+        lo, hi = self.span_us(trigger)
+        events = np.concatenate(chunks) if chunks else empty_events()
+        t = events["t_us"]
+        out: Events = events[(t >= lo) & (t < hi)]
+        return out
+
+    def trim(self, until_us: int) -> int:
+        """Drop what no open or later shot can need; the first time still kept (us)."""
+        keep_from = (self.pending[0].t_us if self.pending else until_us) - self.lead_us
+        while self._chunks and int(self._chunks[0]["t_us"][-1]) < keep_from:
+            self._chunks.popleft()
+        return keep_from
 
 
 def collect_shots(
@@ -183,10 +236,9 @@ def collect_shots(
     log = ShotLog(out, config=config)
     truths: dict[int, ShotTruth] = {}
     source.on_truth = lambda truth: truths.__setitem__(truth.shot_id, truth)
-    lead_us = round(config.events.lead_s * 1e6)
-    window_us = round(window_s * 1e6)
-    buffer: list[Events] = []
-    pending: list[ShotTrigger] = []
+    windows = ShotWindows(
+        lead_us=round(config.events.lead_s * 1e6), window_us=round(window_s * 1e6)
+    )
     fired = False
     idle_s = 0.0
     bar = tqdm(
@@ -199,7 +251,7 @@ def collect_shots(
     )
     try:
         while len(log) < shots:
-            if source.can_fire and not fired and not pending:
+            if source.can_fire and not fired and not windows.pending:
                 fired = source.fire(len(log), seed)
             batch = source.read(0.1)
             idle_s = 0.0 if batch.events.size or batch.triggers else idle_s + 0.1
@@ -208,25 +260,19 @@ def collect_shots(
                     f"no events or trigger for {stall_s:.0f} s: is the camera running and the "
                     f"trigger ({config.trigger.kind}) wired?"
                 )
-            if batch.events.size:
-                buffer.append(batch.events)
-            pending += trigger.poll(batch)
-            while pending and batch.until_us >= pending[0].t_us + window_us:
-                shot_trigger = pending.pop(0)
-                events = np.concatenate(buffer) if buffer else empty_events()
-                t = events["t_us"]
-                inside = (t >= shot_trigger.t_us - lead_us) & (t < shot_trigger.t_us + window_us)
+            windows.feed(batch.events)
+            for shot_trigger in trigger.poll(batch):
+                windows.open(shot_trigger)
+            while len(log) < shots and windows.due(batch.until_us) is not None:
+                shot_trigger, chunks = windows.take()
                 truth = (
                     None if shot_trigger.shot_id is None else truths.pop(shot_trigger.shot_id, None)
                 )
-                log.add(events[inside], shot_trigger, truth=truth, answer=verdict(len(log)))
+                events = windows.events_of(shot_trigger, chunks)
+                log.add(events, shot_trigger, truth=truth, answer=verdict(len(log)))
                 fired = False
                 bar.update(1)
-                if len(log) >= shots:
-                    break
-            # Keep only what a pending or next shot can still need.
-            keep_from = (pending[0].t_us if pending else batch.until_us) - lead_us
-            buffer = [chunk for chunk in buffer if chunk.size and chunk["t_us"][-1] >= keep_from]
+            windows.trim(batch.until_us)
     finally:
         bar.close()
     return CollectSummary(path=log.path, shots=len(log), added=len(log) - log.already)

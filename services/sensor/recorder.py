@@ -25,8 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.sensor.collect import Answer, RailTrace, ShotLog
-from services.sensor.events import Events, empty_events
+from services.sensor.collect import Answer, RailTrace, ShotLog, ShotWindows
+from services.sensor.events import Events
 from services.sensor.sources.base import ShotTrigger
 from shared.config import RecordSettings, RigConfig
 from shared.messages import RailState, ShotResult, ShotTruth
@@ -57,11 +57,10 @@ class ShotRecorder:
             raise ValueError("record.dir is not set")
         self.settings = settings
         self._log = ShotLog(settings.dir, config=config)
-        self._lead_us = round(config.events.lead_s * 1e6)
-        self._window_us = round(settings.window_s * 1e6)
+        self._windows = ShotWindows(
+            lead_us=round(config.events.lead_s * 1e6), window_us=round(settings.window_s * 1e6)
+        )
         self._wait_us = round(settings.verdict_wait_s * 1e6)
-        self._chunks: deque[Events] = deque()
-        self._pending: list[ShotTrigger] = []
         self._lock = threading.Lock()
         self._rail: deque[RailState] = deque()
         self._results: dict[int, ShotResult] = {}
@@ -95,29 +94,27 @@ class ShotRecorder:
     def on_trigger(self, trigger: ShotTrigger, shot_id: int) -> None:
         """A shot opened at trigger.t_us with the sensor's number shot_id."""
         if not self.full:
-            self._pending.append(ShotTrigger(t_us=trigger.t_us, shot_id=shot_id, kind=trigger.kind))
+            self._windows.open(ShotTrigger(t_us=trigger.t_us, shot_id=shot_id, kind=trigger.kind))
 
     def on_events(self, events: Events, until_us: int) -> None:
         """A batch of the source (every event before until_us delivered): keep, complete."""
-        if events.size:
-            self._chunks.append(events)
-        while self._pending and until_us >= self._pending[0].t_us + self._window_us:
-            shot = self._pending[0]
+        self._windows.feed(events)
+        while (shot := self._windows.due(until_us)) is not None:
             assert shot.shot_id is not None
             with self._lock:
-                truth = self._truths.get(shot.shot_id)
-                result = self._results.get(shot.shot_id)
-            judged = truth is not None
-            if judged and result is None and until_us < shot.t_us + self._window_us + self._wait_us:
+                judged = shot.shot_id in self._truths
+                verdict_in = shot.shot_id in self._results
+            end_us = self._windows.span_us(shot)[1]
+            if judged and not verdict_in and until_us < end_us + self._wait_us:
                 break  # the judge's verdict may still come
-            self._pending.pop(0)
-            self._complete(shot)
+            self._complete()
         self._trim(until_us)
 
-    def _complete(self, shot: ShotTrigger) -> None:
+    def _complete(self) -> None:
+        """Hand the oldest open shot to the writer thread."""
+        shot, chunks = self._windows.take()
         assert shot.shot_id is not None
-        lo, hi = shot.t_us - self._lead_us, shot.t_us + self._window_us
-        chunks = [c for c in self._chunks if int(c["t_us"][-1]) >= lo and int(c["t_us"][0]) < hi]
+        lo, hi = self._windows.span_us(shot)
         with self._lock:
             truth = self._truths.pop(shot.shot_id, None)
             result = self._results.pop(shot.shot_id, None)
@@ -127,9 +124,7 @@ class ShotRecorder:
 
     def _trim(self, until_us: int) -> None:
         """Drop the events and rail states no pending or later shot can need."""
-        keep_from = (self._pending[0].t_us if self._pending else until_us) - self._lead_us
-        while self._chunks and int(self._chunks[0]["t_us"][-1]) < keep_from:
-            self._chunks.popleft()
+        keep_from = self._windows.trim(until_us)
         with self._lock:
             while self._rail and self._rail[0].t_us < keep_from:
                 self._rail.popleft()
@@ -137,7 +132,7 @@ class ShotRecorder:
             # 10 s, and only the verdicts of open shots (no other shot will want one).
             for i in [i for i, t in self._truths.items() if t.trigger_us < keep_from - 10**7]:
                 del self._truths[i]
-            open_ids = {shot.shot_id for shot in self._pending}
+            open_ids = {shot.shot_id for shot in self._windows.pending}
             for i in [i for i in self._results if i not in open_ids]:
                 del self._results[i]
 
@@ -147,10 +142,10 @@ class ShotRecorder:
         Called once the sensor's loop has stopped: a shot whose window had not passed (the
         stack stopped right after its last shot) keeps what the source delivered of it.
         """
-        for shot in self._pending:
+        while self._windows.pending:
+            shot = self._windows.pending[0]
             log.info("shot %s: recorded with its window cut short at the stop", shot.shot_id)
-            self._complete(shot)
-        self._pending.clear()
+            self._complete()
         self._queue.put(None)
         self._thread.join(timeout=30.0)
 
@@ -166,10 +161,7 @@ class ShotRecorder:
                 log.exception("shot %s: could not be recorded", shot.trigger.shot_id)
 
     def _write(self, shot: _Shot) -> None:
-        lo, hi = shot.trigger.t_us - self._lead_us, shot.trigger.t_us + self._window_us
-        events = np.concatenate(shot.chunks) if shot.chunks else empty_events()
-        t = events["t_us"]
-        events = events[(t >= lo) & (t < hi)]
+        events = self._windows.events_of(shot.trigger, shot.chunks)
         rail = RailTrace(
             t_us=np.array([s.t_us for s in shot.rail], dtype=np.int64),
             x_m=np.array([s.x_m for s in shot.rail], dtype=np.float64),

@@ -126,13 +126,13 @@ class SensorService:
         shot_id = self._next_shot_id if trigger.shot_id is None else trigger.shot_id
         self._next_shot_id = shot_id + 1
         self.pipeline.trigger(shot_id, trigger.t_us)
-        if self.recorder is not None:
-            self.recorder.on_trigger(trigger, shot_id)
         self._start_pub.put(
             ShotStart(
                 shot_id=shot_id, trigger_us=trigger.t_us, source=trigger.kind, wall_ns=now_ns()
             )
         )
+        if self.recorder is not None:
+            self.recorder.on_trigger(trigger, shot_id)
         for events in self._history:
             if int(events["t_us"][-1]) >= trigger.t_us:
                 first = int(np.searchsorted(events["t_us"], trigger.t_us, side="left"))

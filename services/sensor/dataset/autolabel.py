@@ -39,6 +39,8 @@ import numpy as np
 import numpy.typing as npt
 from tqdm import tqdm
 
+from services.sensor.collect import REPORT_NAME as REPORT
+from services.sensor.collect import read_report
 from services.sensor.dataset.flightfit import (
     PARAM_NAMES,
     FitResult,
@@ -542,11 +544,8 @@ def _entry(
 
 def _collected_truths(path: Path) -> dict[int, tuple[float, float, int, float]]:
     """The simulator's truth of collected shots (IN/collect.json of `evcatcher collect`)."""
-    report = path / "collect.json"
-    if not report.is_file():
-        return {}
+    shots = read_report(path)
     try:
-        shots = json.loads(report.read_text())["shots"]
         return {
             int(e["index"]): (
                 float(e["truth"]["impact_x_m"]),
@@ -558,7 +557,7 @@ def _collected_truths(path: Path) -> dict[int, tuple[float, float, int, float]]:
             if "truth" in e
         }
     except (ValueError, KeyError, TypeError) as error:
-        raise DatasetError(f"{report} is corrupt: {error}") from None
+        raise DatasetError(f"{path / REPORT} is corrupt: {error}") from None
 
 
 def autolabel_dataset(

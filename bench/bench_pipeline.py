@@ -64,8 +64,9 @@ def measure(
         f'infer.model_path="{model}"',
         f"behi.input_size_px={SIZE_PX}",
         "estimate.mode='hardware'",
-        # The tiny model's TTCs are noise: time every decision, late or not.
+        # The tiny model's TTCs and sigmas are noise: time every decision, late or unsure.
         "estimate.drop_late_decisions=false",
+        "estimate.max_x_std_m=1000",
     ]
     config = load_config(overrides=overrides)
     keys = Keys(config.name)

@@ -163,7 +163,9 @@ def test_fuzzing_every_key_leaves_the_stack_up_counting_and_still(
         assert after_command.target_x_m == pytest.approx(before_command.target_x_m, abs=1e-9)
 
 
-def _line_shot(shot_id: int, trigger_us: int, x_of_t: Any, n: int = 12) -> list[PredictionMessage]:
+def _line_shot(
+    shot_id: int, trigger_us: int, x_of_t: Any, n: int = 12, *, sigma_m: float = 0.01
+) -> list[PredictionMessage]:
     return [
         PredictionMessage(
             shot_id=shot_id,
@@ -171,7 +173,7 @@ def _line_shot(shot_id: int, trigger_us: int, x_of_t: Any, n: int = 12) -> list[
             t_us=trigger_us + (k + 1) * 10_000,
             elapsed_s=(k + 1) * 0.01,
             x_m=float(np.clip(x_of_t((k + 1) * 0.01), -10, 10)),  # as far as a valid one goes
-            sigma_m=0.01,
+            sigma_m=sigma_m,
             ttc_s=0.41 - (k + 1) * 0.01,
         )
         for k in range(n)
@@ -240,12 +242,16 @@ def test_well_formed_but_absurd_predictions_never_command_outside_the_span(
             shape = shapes[shot % len(shapes)]
             for prediction in _line_shot(shot, trigger_us, shape, n_per_shot):
                 pred_pub.put(encode(prediction))
-        # Then a real shot: the line x = 0.5 t, impact at 0.41 s, x = 0.205 m.
+        # Then a real shot: the line x = 0.5 t, impact at 0.41 s, x = 0.205 m, each prediction
+        # sure to 2 mm (an estimate on the few a shot opened late keeps, below
+        # estimate.max_x_std_m).
         trigger_us = time.time_ns() // 1000
         start_pub.put(
             encode(ShotStart(shot_id=9999, trigger_us=trigger_us, source="sim", wall_ns=1))
         )
-        for prediction in _line_shot(9999, trigger_us, lambda t: 0.5 * t, n_per_shot):
+        for prediction in _line_shot(
+            9999, trigger_us, lambda t: 0.5 * t, n_per_shot, sigma_m=0.002
+        ):
             time.sleep(0.005)  # paced like BEHIs: the trigger (another key) arrives first
             pred_pub.put(encode(prediction))
         assert commands.wait(lambda items: any(c.shot_id == 9999 for c in items), 10.0)
@@ -257,7 +263,9 @@ def test_well_formed_but_absurd_predictions_never_command_outside_the_span(
                 encode(ShotStart(shot_id=5000, trigger_us=far_us, source="sim", wall_ns=1))
             )
             trigger_us = time.time_ns() // 1000
-            for prediction in _line_shot(10000, trigger_us, lambda t: 0.5 * t, n_per_shot):
+            for prediction in _line_shot(
+                10000, trigger_us, lambda t: 0.5 * t, n_per_shot, sigma_m=0.002
+            ):
                 time.sleep(0.005)
                 pred_pub.put(encode(prediction))
             assert commands.wait(lambda items: any(c.shot_id == 10000 for c in items), 10.0)

@@ -60,6 +60,8 @@ def test_eval_compare_prints_both_sets_side_by_side(
     save_sampleset(samples, _line_shots())
     out = tmp_path / "report.md"
     argv = ["eval", "--model", str(tiny_onnx), "--samples", str(samples), "--out", str(out)]
+    # The tiny model's sigmas are wide: let its estimates commit.
+    argv += ["--set", "estimate.max_x_std_m=1000"]
     assert cli_main([*argv, "--compare", f"same={samples}"]) == 0
     report = out.read_text()
     assert "## Generalisation" in report

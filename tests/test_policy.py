@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import re
 
 import numpy as np
 import pytest
@@ -21,7 +23,7 @@ from services.estimate.policy import (
     make_policy,
 )
 from services.estimate.wls import estimate_impact
-from shared.config import TRIGGER_MODES, ConfigError, EstimateSettings, parse_config
+from shared.config import TRIGGER_MODES, ConfigError, EstimateSettings, TriggerMode, parse_config
 
 TRIGGER_S = 1_000.0  # rig clock: far from zero on purpose
 PERIOD_S = 0.010
@@ -60,8 +62,6 @@ def _state(policy: TriggerPolicy) -> str:
 
 
 def test_hardware_commits_on_the_last_behi_when_one_was_dropped() -> None:
-    import dataclasses
-
     policy = HardwarePolicy(EstimateSettings(), behi_count=12)
     policy.on_trigger(TRIGGER_S)
     preds = [dataclasses.replace(p, index=i) for i, p in enumerate(_stream(12, sigma_m=0.01))]
@@ -110,6 +110,46 @@ def test_hardware_counts_rejected_predictions() -> None:
     decisions = _feed(policy, preds)
     assert [i for i, _ in decisions] == [11]
     assert decisions[0][1].n_predictions == 11
+
+
+@pytest.mark.parametrize("mode", TRIGGER_MODES)
+def test_no_mode_commits_an_estimate_wider_than_the_net(mode: TriggerMode) -> None:
+    # Predictions each unsure by 0.2 m (and scattered by it): the fit's impact x std is far
+    # above max_x_std_m in every mode, which holds with the reason instead of sending the
+    # rail to a guess.
+    config = parse_config({"estimate": {"mode": mode}})
+    policy = make_policy(config, rail_move_s=_rail_move_s)
+    policy.on_trigger(TRIGGER_S)
+    outcomes = [policy.on_prediction(p) for p in _stream(30, sigma_m=0.2, seed=5)]
+    now = TRIGGER_S + 0.3
+    while policy.state == "open":
+        now += 0.01
+        outcomes.append(policy.on_tick(now))
+    # (The modes a prediction opens open a new shot on the next one, and hold again.)
+    ends = [o for o in outcomes if o is not None]
+    assert ends
+    assert not any(isinstance(o, Decision) for o in ends)
+    first = ends[0]
+    assert isinstance(first, GiveUp)
+    assert not first.no_ball
+    assert re.fullmatch(
+        r"estimate too uncertain: impact x std \d+ mm is above 100 mm", first.reason
+    )
+    assert policy.n_uncertain >= 1
+    policy.reset()
+    # The same predictions at the sigma of a seen flight commit.
+    policy.on_trigger(now)
+    tight = [
+        dataclasses.replace(p, t_s=p.t_s - TRIGGER_S + now)
+        for p in _stream(30, sigma_m=0.005, seed=5)
+    ]
+    committed = [d for _, d in _feed(policy, tight)]
+    while policy.state == "open":
+        now += 0.01
+        if isinstance(d := policy.on_tick(now), Decision):
+            committed.append(d)
+    assert len(committed) == 1
+    assert committed[0].x_std_m <= 0.10
 
 
 def test_network_ttc_commits_at_first_short_ttc() -> None:
@@ -218,7 +258,9 @@ def test_deadline_mode_waits_for_the_deadline_however_tight_the_estimate() -> No
 
 def test_confidence_deadline_without_ticks() -> None:
     # A prediction that arrives past the deadline commits at once.
-    policy = _confidence(commit_std_m=0.001, min_predictions=3, margin_s=0.3)
+    # Three predictions spread 0.7 m at the impact: let max_x_std_m pass them (it is tested
+    # on its own below).
+    policy = _confidence(commit_std_m=0.001, min_predictions=3, margin_s=0.3, max_x_std_m=1.0)
     preds = _stream(10, sigma_m=0.01, seed=3)
     policy.on_trigger(TRIGGER_S)
     decisions = _feed(policy, preds)

@@ -142,6 +142,8 @@ def _stack_overrides(port: int, services: list[str], model: Path) -> list[str]:
             "infer.model_path": f'"{model}"',
             "behi.input_size_px": str(TINY_SIZE_PX),
             "estimate.mode": '"hardware"',
+            # The tiny model's sigmas are wide: let its estimates commit.
+            "estimate.max_x_std_m": "1000",
         },
     )
 

@@ -177,6 +177,10 @@ model_path = "{model}"
 [behi]
 input_size_px = {TINY_SIZE_PX}
 
+[estimate]
+# The tiny model's sigmas are wide: let its estimates commit.
+max_x_std_m = 1000
+
 [hosts.jetson]
 services = ["sensor", "actuate"]
 [hosts.jetson.network]

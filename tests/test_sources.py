@@ -636,8 +636,10 @@ def test_aedat4_replay_gives_the_commands_of_the_same_shots_from_memory(
             "infer.model_path": f'"{tiny_onnx}"',
             "behi.input_size_px": str(TINY_SIZE_PX),
             "estimate.mode": '"hardware"',
-            # The tiny model's estimates may fall before their own commit: keep every command.
+            # The tiny model's estimates may fall before their own commit, and be unsure:
+            # keep every command.
             "estimate.drop_late_decisions": "false",
+            "estimate.max_x_std_m": "1000",
             "source.replay_after": '["infer", "estimate", "actuate", "collector"]',
             **source,
         }

@@ -263,6 +263,60 @@ def test_a_checkpoint_carries_its_config(tmp_path: Path) -> None:
     assert len(checkpoint.history) == 1
 
 
+def test_vary_thickness_draws_the_chosen_balls_a_pixel_thicker_or_thinner() -> None:
+    from services.infer.train import vary_thickness
+
+    images = torch.from_numpy(blob_samples(400, seed=20, channels=2).inputs.astype(np.float32))
+    torch.manual_seed(0)
+    out = vary_thickness(images, 0.5)
+    assert vary_thickness(images, 0.0) is images
+    lit_in, lit_out = images.sum(dim=(1, 2, 3)), out.sum(dim=(1, 2, 3))
+    unchanged = torch.tensor([torch.equal(a, b) for a, b in zip(images, out, strict=True)])
+    thicker, thinner = lit_out > lit_in, lit_out < lit_in
+    # About half changed, half of those each way; nothing changed both ways.
+    assert 0.4 < float(unchanged.float().mean()) < 0.6
+    assert 0.15 < float(thicker.float().mean()) < 0.35
+    assert 0.15 < float(thinner.float().mean()) < 0.35
+    # Still binary; a dilated disc keeps every pixel, a thinned one only loses edge pixels.
+    assert set(torch.unique(out).tolist()) <= {0.0, 1.0}
+    assert bool((out[thicker] >= images[thicker]).all())
+    assert bool((out[thinner] <= images[thinner]).all())
+    lit = images[thinner] > 0  # inside: lit with 4 lit neighbours (none beyond the image)
+    inside = lit.clone()
+    inside[..., 1:, :] &= lit[..., :-1, :]
+    inside[..., :-1, :] &= lit[..., 1:, :]
+    inside[..., :, 1:] &= lit[..., :, :-1]
+    inside[..., :, :-1] &= lit[..., :, 1:]
+    inside[..., [0, -1], :] = False
+    inside[..., :, [0, -1]] = False
+    assert bool((out[thinner][inside] == 1).all())
+    # Both channels alike, and the RNG decides: the same seed gives the same inputs.
+    assert torch.equal(out[:, 0], out[:, 1])
+    torch.manual_seed(0)
+    assert torch.equal(vary_thickness(images, 0.5), out)
+
+
+def test_thickness_augment_trains_and_refuses_inputs_that_are_not_binary(tmp_path: Path) -> None:
+    settings = _settings(1).model_copy(update={"thickness_augment": 0.5})
+    train(
+        blob_samples(16, seed=21),
+        out_path=tmp_path / "m.pt",
+        train_settings=settings,
+        progress=False,
+        log=lambda _: None,
+    )
+    assert load_checkpoint(tmp_path / "m.pt").train.thickness_augment == 0.5
+    volume = blob_samples(16, seed=22, channels=20, representation="volume")
+    with pytest.raises(TrainingError, match="'volume' inputs are not binary"):
+        train(
+            volume,
+            out_path=tmp_path / "v.pt",
+            train_settings=settings,
+            progress=False,
+            log=lambda _: None,
+        )
+
+
 def test_another_representation_or_size_gives_a_clear_error(tmp_path: Path) -> None:
     _run(blob_samples(16, seed=10), tmp_path / "m.pt", epochs=1)
     volume = blob_samples(16, seed=11, channels=20, representation="volume")

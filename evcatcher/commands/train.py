@@ -62,6 +62,14 @@ def register(parser: argparse.ArgumentParser) -> None:
         help=f"learning rate over the run: fixed, or cosine decay to 0 (default {_DEFAULTS.lr_schedule})",
     )
     parser.add_argument(
+        "--thickness-augment",
+        type=float,
+        default=None,
+        metavar="SHARE",
+        help="share of training inputs drawn a pixel thicker or thinner, binary inputs only "
+        f"(default {_DEFAULTS.thickness_augment})",
+    )
+    parser.add_argument(
         "--batch", type=int, default=None, help=f"batch size (default {_DEFAULTS.batch_size})"
     )
     parser.add_argument("--seed", type=int, default=None, help=f"seed (default {_DEFAULTS.seed})")
@@ -143,6 +151,7 @@ def _settings(args: argparse.Namespace) -> tuple[TrainSettings, ModelSettings | 
         "seed": args.seed,
         "threads": args.threads,
         "presence_weight": args.presence_weight,
+        "thickness_augment": args.thickness_augment,
     }
     model_given: dict[str, Any] = {
         "variant": args.variant,

@@ -39,7 +39,9 @@ With the rail's reach given (`RailReach` of shared/reach.py, the rule actuate ap
 decision whose impact estimate lies more than a net's width beyond the soft limit is refused
 (the shot is abandoned, counted in `n_out_of_reach`: no command comes from an estimate that
 absurd), and one beyond the soft limit is sent to the soft limit (the decision's
-`target_x_m`; its `x_impact_m` stays the estimate).
+`target_x_m`; its `x_impact_m` stays the estimate). A decision whose estimate's x_std is
+above `max_x_std_m` is refused the same way (counted in `n_uncertain`): a spread wider than
+the net is a guess, not an estimate.
 
 A prediction whose `presence` (the network's probability that it sees an incoming ball) is
 below `min_presence` is taken but left out of the estimate. A shot where most predictions
@@ -227,6 +229,7 @@ class ShotPolicy(ABC):
         self._n_ignored = 0
         self._n_abandoned = 0
         self._n_out_of_reach = 0
+        self._n_uncertain = 0
         self._n_no_ball = 0
         self.reset()
 
@@ -264,6 +267,11 @@ class ShotPolicy(ABC):
     def n_out_of_reach(self) -> int:
         """Decisions refused because the estimate lay beyond the net's reach (or not finite)."""
         return self._n_out_of_reach
+
+    @property
+    def n_uncertain(self) -> int:
+        """Decisions refused because the estimate's x_std was above max_x_std_m."""
+        return self._n_uncertain
 
     @property
     def n_no_ball(self) -> int:
@@ -416,6 +424,13 @@ class ShotPolicy(ABC):
             # Whatever the estimate says, it rests on inputs the network did not take for a
             # flight: no move, a hold with the reason.
             self._abandon("no ball seen")
+            return None
+        if not estimate.x_std_m <= self._settings.max_x_std_m:  # `not <=`: NaN is refused too
+            self._n_uncertain += 1
+            self._abandon(
+                f"estimate too uncertain: impact x std {estimate.x_std_m * 1e3:.0f} mm is above "
+                f"{self._settings.max_x_std_m * 1e3:.0f} mm"
+            )
             return None
         x_m = target_m = estimate.x_impact_m
         if self._reach is not None:

@@ -4,8 +4,9 @@ Determinism: the model is initialised after `torch.manual_seed(seed)`, torch run
 deterministic algorithms, batches come from a DataLoader with `num_workers=0` whose shuffle
 generator is seeded from the same seed, and a checkpoint saved after every epoch holds the
 optimizer state and both RNG states. Resuming from epoch k therefore continues to the same
-weights as an uninterrupted run (on the same machine and thread count). No augmentation:
-labels stay exact.
+weights as an uninterrupted run (on the same machine and thread count). One augmentation,
+off by default (`TrainSettings.thickness_augment`, `vary_thickness`): binary inputs drawn a
+pixel thicker or thinner, from torch's RNG (so resuming repeats it); labels stay exact.
 
 Negatives (inputs marked not present in the sample set) train only the presence head of a
 model with one; a model without one is trained on the flights alone. With a validation set,
@@ -66,6 +67,10 @@ _SCALE_CHUNK = 256
 _INPUT_DTYPES = (np.dtype(np.uint8), np.dtype(np.float16), np.dtype(np.float32))
 
 Batch = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
+
+
+# The representations (services/sensor/samples.py) whose inputs are 0/1 images.
+BINARY_INPUTS = ("behi", "behi_sliding")
 
 
 class TrainingError(EvcatcherError):
@@ -399,6 +404,11 @@ def train(
             input_size_px=samples.input_size_px,
             input_scale=input_scale_for(samples.inputs),
         )
+    if train_settings.thickness_augment > 0 and samples.representation not in BINARY_INPUTS:
+        raise TrainingError(
+            f"thickness_augment draws binary inputs thicker or thinner; {samples.representation!r} "
+            f"inputs are not binary (binary: {', '.join(BINARY_INPUTS)})"
+        )
     if val is not None:
         check_samples(val, need_elapsed=settings.elapsed_input, what="validation")
         check_compatible(spec, val, what="validation")
@@ -548,6 +558,42 @@ def best_path(out_path: Path) -> Path:
     return out_path.with_name(out_path.stem + ".best" + out_path.suffix)
 
 
+def vary_thickness(inputs: torch.Tensor, share: float) -> torch.Tensor:
+    """Binary inputs (B, C, H, W) with `share` of them drawn a pixel thicker or thinner.
+
+    Half of the chosen ones are dilated (3x3), half lose each edge pixel (a lit pixel with an
+    unlit 4-neighbour) with probability 1/2, every channel alike: what a sensor that fires
+    more or fewer events per edge does to a BEHI, whatever the ball's distance. Draws from
+    torch's global RNG.
+    """
+    if share <= 0:
+        return inputs
+    n = int(inputs.shape[0])
+    draw = torch.rand(n)
+    dilate = draw < share / 2
+    thin = (draw >= share / 2) & (draw < share)
+    out = inputs.clone()
+    if bool(dilate.any()):
+        out[dilate] = torch.nn.functional.max_pool2d(inputs[dilate], 3, stride=1, padding=1)
+    if bool(thin.any()):
+        lit = inputs[thin] > 0
+        # A pixel is inside when it and its 4-neighbours are lit (a cross-shaped erosion).
+        padded = torch.nn.functional.pad(lit.float(), (1, 1, 1, 1))
+        inside = (
+            lit
+            & (padded[..., :-2, 1:-1] > 0)
+            & (padded[..., 2:, 1:-1] > 0)
+            & (padded[..., 1:-1, :-2] > 0)
+            & (padded[..., 1:-1, 2:] > 0)
+        )
+        # One draw per pixel for every channel: a pixel dropped from the BEHI is dropped from
+        # the recent channel too (an edge of the one is an edge of the other, a subset of it).
+        drop = torch.rand((lit.shape[0], 1, *lit.shape[2:])) < 0.5
+        keep = inside | ~drop
+        out[thin] = inputs[thin] * (lit & keep).to(inputs.dtype)
+    return out
+
+
 def _train_epoch(
     model: CatcherNet,
     *,
@@ -564,10 +610,11 @@ def _train_epoch(
     model.train()
     loss_sum, count = 0.0, 0
     bar = tqdm(loader, desc=f"epoch {epoch}", file=sys.stderr, leave=False, disable=not progress)
-    for step, (inputs, elapsed_s, x_m, ttc_s, present) in enumerate(bar, start=first_step):
+    for step, (drawn, elapsed_s, x_m, ttc_s, present) in enumerate(bar, start=first_step):
         rate = learning_rate_at(train_settings, step, total_steps)
         for group in optimizer.param_groups:
             group["lr"] = rate
+        inputs = vary_thickness(drawn, train_settings.thickness_augment)
         prediction = model(inputs, elapsed_s if settings.elapsed_input else None)
         terms = catcher_loss(
             prediction,

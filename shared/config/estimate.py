@@ -79,3 +79,10 @@ class EstimateSettings(Settings):
     # with fewer than min_predictions others is given up ("no ball seen"), never guessed.
     # Models without a presence head always read 1.
     min_presence: float = Field(0.5, ge=0, le=1.0)
+    # No mode commits an estimate whose impact x_std (the fit's, from the network's sigmas)
+    # is above this: its one-sigma spread is wider than the net catches around its centre
+    # (0.10 m: half the default net's 0.24 m opening less the ball's 0.02 m radius), so the
+    # move is a guess. The shot is given up with a hold ("estimate too uncertain"). What a
+    # calibrated network does on what is no flight: a real recording of another camera, a
+    # ball crossing the view (docs/results.md, "Refusal").
+    max_x_std_m: float = Field(0.10, gt=0)

@@ -59,6 +59,11 @@ class TrainSettings(Settings):
     # constant: the paper's fixed learning rate; cosine: it falls from learning_rate to 0 over
     # the `epochs`, step by step (steadier last epochs, so no need to pick one by validation).
     lr_schedule: Literal["constant", "cosine"] = "constant"
+    # The share of training inputs whose ball is drawn one pixel thicker or thinner (binary
+    # inputs only; services/infer/train.py `vary_thickness`): half of them dilated, half
+    # with half their edge pixels dropped, labels unchanged. How many pixels a ball lights
+    # depends on the sensor (events per edge, bandwidth), not on how near it is.
+    thickness_augment: float = Field(0.0, ge=0, le=1.0)
 
 
 class InferSettings(Settings):

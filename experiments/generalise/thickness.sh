@@ -1,0 +1,38 @@
+#!/usr/bin/env bash
+# Does drawing the ball a pixel thicker or thinner in training (`train --thickness-augment`)
+# make the TTC hold across sensors? The shipped model fine-tuned on its own training data
+# (MODEL_DATA, `make model-data`) for EPOCHS epochs with the augmentation, and, as the
+# control, the same fine-tuning without it; all three judged by `evcatcher eval --compare` on
+# the nominal test set, the sensor range ends (experiments/sensor_ranges/extremes.sh) and the
+# independent emulator's shots (runs/emulate, `dataset emulate`).
+#   [MODEL=models/behi.pt] [EPOCHS=2] [SHARE=0.5] bash experiments/generalise/thickness.sh OUT
+set -euo pipefail
+OUT=${1:?output folder}
+MODEL=${MODEL:-models/behi.pt}
+DATA=${MODEL_DATA:-runs/model}
+ENDS=${ENDS:-runs/sensor-extremes}
+EMU=${EMU:-runs/emulate}
+EVC=${EVC:-.venv/bin/evcatcher}
+EPOCHS=${EPOCHS:-2}
+SHARE=${SHARE:-0.5}
+mkdir -p "$OUT"
+for name in thick control; do
+  share=$SHARE; [ "$name" = control ] && share=0
+  [ -f "$OUT/$name.pt" ] || $EVC train --init "$MODEL" --out "$OUT/$name.pt" \
+    --samples "$DATA/train.npz" --samples "$DATA/train-fast.npz" --samples "$DATA/neg-train.npz" \
+    --val "$DATA/val.npz" --val "$DATA/val-fast.npz" --val "$DATA/neg-val.npz" \
+    --epochs "$EPOCHS" --lr 1e-4 --lr-schedule cosine --batch 32 --seed 0 --threads 2 \
+    --thickness-augment "$share" --no-progress | tee "$OUT/$name.log"
+done
+compare="--compare emulator=$EMU/emu40.npz --compare emulator-fast=$EMU/emu40-fast.npz"
+compare="$compare --compare nominal-fast=$DATA/test-fast.npz"
+for set in "$ENDS"/*.npz; do
+  compare="$compare --compare $(basename "$set" .npz)=$set"
+done
+for name in base thick control; do
+  pt=$OUT/$name.pt; [ "$name" = base ] && pt=$MODEL
+  # shellcheck disable=SC2086
+  $EVC eval --model "$pt" --samples "$DATA/test.npz" $compare \
+    --negatives "$DATA/neg-test.npz" --out "$OUT/eval-$name.md" >/dev/null
+  echo "$name: $OUT/eval-$name.md"
+done

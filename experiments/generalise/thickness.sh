@@ -3,8 +3,9 @@
 # make the TTC hold across sensors? The shipped model fine-tuned on its own training data
 # (MODEL_DATA, `make model-data`) for EPOCHS epochs with the augmentation, and, as the
 # control, the same fine-tuning without it; all three judged by `evcatcher eval --compare` on
-# the nominal test set, the sensor range ends (experiments/sensor_ranges/extremes.sh) and the
-# independent emulator's shots (runs/emulate, `dataset emulate`).
+# the nominal test set, the sensor range ends (experiments/sensor_ranges/extremes.sh), the
+# independent emulator's shots (runs/emulate, `dataset emulate`) and the drawn-sensor
+# validation shots. Two fine-tunings of about 22 min each on 2 cores, then the evals.
 #   [MODEL=models/behi.pt] [EPOCHS=2] [SHARE=0.5] bash experiments/generalise/thickness.sh OUT
 set -euo pipefail
 OUT=${1:?output folder}
@@ -26,6 +27,8 @@ for name in thick control; do
 done
 compare="--compare emulator=$EMU/emu40.npz --compare emulator-fast=$EMU/emu40-fast.npz"
 compare="$compare --compare nominal-fast=$DATA/test-fast.npz"
+# The drawn-sensor validation shots (30 BEHIs each: the hardware mode's figures hold there).
+compare="$compare --compare val=$DATA/val.npz --compare val-fast=$DATA/val-fast.npz"
 for set in "$ENDS"/*.npz; do
   compare="$compare --compare $(basename "$set" .npz)=$set"
 done

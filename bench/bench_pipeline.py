@@ -26,6 +26,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -53,7 +54,7 @@ safe_commands: list[str] = []
 
 
 def measure(
-    model: Path, *, shots: int, hop_messages: int, links: str
+    model: Path, *, shots: int, hop_messages: int, links: str, extra: Sequence[str] = ()
 ) -> tuple[np.ndarray, dict[str, float], np.ndarray]:
     """Latencies (ms) of the timed shots, infer's own p50s, and the bare hop's latencies (ms)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -67,6 +68,7 @@ def measure(
         # The tiny model's TTCs and sigmas are noise: time every decision, late or unsure.
         "estimate.drop_late_decisions=false",
         "estimate.max_x_std_m=1000",
+        *extra,
     ]
     config = load_config(overrides=overrides)
     keys = Keys(config.name)
@@ -128,12 +130,23 @@ def main() -> None:
         help="network.links of the services: peer to peer (the default of an unsecured host) "
         "or through the router (a secured host's)",
     )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a config override for the services (e.g. infer.threads=1), repeatable",
+    )
     args = parser.parse_args()
     shots = QUICK_SHOTS if args.quick else args.shots
     with tempfile.TemporaryDirectory() as folder:
         model = smoke_model(Path(folder), size_px=SIZE_PX, behis_per_shot=16)
         latency, infer_ms, hop = measure(
-            model, shots=shots, hop_messages=50 if args.quick else HOP_MESSAGES, links=args.links
+            model,
+            shots=shots,
+            hop_messages=50 if args.quick else HOP_MESSAGES,
+            links=args.links,
+            extra=args.set,
         )
     require(
         latency.size >= 0.95 * shots,

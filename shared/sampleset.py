@@ -38,6 +38,9 @@ from shared.errors import EvcatcherError
 SAMPLESET_VERSION = 2
 _VERSIONS = (1, 2)
 FLIGHT_KIND = "flight"
+# The representations (services/sensor/samples.py) whose inputs are BEHIs: 0/1 images, what
+# the live sensor publishes.
+BEHI_REPRESENTATIONS = ("behi", "behi_sliding")
 _ARRAYS = (
     "inputs",
     "t_s",

@@ -23,6 +23,7 @@ from shared.config import BehiSettings
 from shared.errors import EvcatcherError
 from shared.messages import Behi, Prediction
 from shared.runtime import ServiceRuntime
+from shared.sampleset import BEHI_REPRESENTATIONS
 from shared.session import now_ns
 
 log = logging.getLogger("evcatcher.infer")
@@ -75,7 +76,7 @@ class InferService:
         self.predictor = predictor
         spec = predictor.spec
         size = runtime.config.behi.input_size_px
-        if spec.representation not in ("behi", "behi_sliding"):
+        if spec.representation not in BEHI_REPRESENTATIONS:
             raise EvcatcherError(
                 f"{runtime.config.infer.model_path} was trained on {spec.representation} inputs; "
                 "the live sensor publishes BEHIs"
@@ -122,8 +123,8 @@ class InferService:
                 break
             self.runtime.count("dropped", self.runtime.keys.behi)
 
-    def _drain(self) -> list[tuple[Behi, int]]:
-        batch = [self._queue.get(timeout=0.5)]
+    def _queued(self) -> list[tuple[Behi, int]]:
+        batch = []
         while True:
             try:
                 batch.append(self._queue.get_nowait())
@@ -133,11 +134,13 @@ class InferService:
     def _work(self) -> None:
         while not self.runtime.stop_event.is_set():
             try:
-                batch = self._drain()
+                first = self._queue.get(timeout=0.5)
             except queue.Empty:
                 continue
             with self._busy:
-                self._run(batch)
+                # Taken once the inference before it is done: everything that queued up
+                # while it ran goes in one batch.
+                self._run([first, *self._queued()])
 
     def _run(self, batch: list[tuple[Behi, int]]) -> None:
         try:

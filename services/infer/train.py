@@ -56,7 +56,7 @@ from services.infer.model import (
 )
 from shared.config import ModelSettings, TrainSettings
 from shared.errors import EvcatcherError
-from shared.sampleset import SampleSet, SampleSetError
+from shared.sampleset import BEHI_REPRESENTATIONS, SampleSet, SampleSetError
 
 # A validation set with fewer flight inputs than this gives no sigma calibration.
 CALIBRATION_MIN_INPUTS = 10
@@ -67,10 +67,6 @@ _SCALE_CHUNK = 256
 _INPUT_DTYPES = (np.dtype(np.uint8), np.dtype(np.float16), np.dtype(np.float32))
 
 Batch = tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]
-
-
-# The representations (services/sensor/samples.py) whose inputs are 0/1 images.
-BINARY_INPUTS = ("behi", "behi_sliding")
 
 
 class TrainingError(EvcatcherError):
@@ -404,10 +400,10 @@ def train(
             input_size_px=samples.input_size_px,
             input_scale=input_scale_for(samples.inputs),
         )
-    if train_settings.thickness_augment > 0 and samples.representation not in BINARY_INPUTS:
+    if train_settings.thickness_augment > 0 and samples.representation not in BEHI_REPRESENTATIONS:
         raise TrainingError(
             f"thickness_augment draws binary inputs thicker or thinner; {samples.representation!r} "
-            f"inputs are not binary (binary: {', '.join(BINARY_INPUTS)})"
+            f"inputs are not binary (binary: {', '.join(BEHI_REPRESENTATIONS)})"
         )
     if val is not None:
         check_samples(val, need_elapsed=settings.elapsed_input, what="validation")

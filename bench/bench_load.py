@@ -43,7 +43,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.common import free_port, require, rss_kib, run
 from evcatcher.launch import Host
-from services.infer.smoke import smoke_model
+from services.infer.smoke import SMOKE_ESTIMATE, smoke_model
 from services.sensor.events import EVENT_DTYPE, Events
 from services.sensor.pipeline import BehiPipeline
 from shared.config import load_config
@@ -266,9 +266,8 @@ def measure(
         f'infer.model_path="{model}"',
         f"behi.input_size_px={SIZE_PX}",
         "estimate.mode='hardware'",
-        # The tiny model's TTCs and sigmas are noise: time every decision, late or unsure.
-        "estimate.drop_late_decisions=false",
-        "estimate.max_x_std_m=1000",
+        # Time every decision, late or unsure (the smoke model's TTCs and sigmas are noise).
+        *(f"{key}={value}" for key, value in SMOKE_ESTIMATE.items()),
     ]
     config = load_config(overrides=overrides)
     keys = Keys(config.name)

@@ -36,7 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from bench.common import bare_hop_ms, free_port, percentiles, require, run
 from evcatcher.launch import Host
-from services.infer.smoke import smoke_model
+from services.infer.smoke import SMOKE_ESTIMATE, smoke_model
 from shared.config import load_config
 from shared.keys import Keys
 from shared.messages import FireShot, RailCommand, ServiceStats
@@ -65,9 +65,8 @@ def measure(
         f'infer.model_path="{model}"',
         f"behi.input_size_px={SIZE_PX}",
         "estimate.mode='hardware'",
-        # The tiny model's TTCs and sigmas are noise: time every decision, late or unsure.
-        "estimate.drop_late_decisions=false",
-        "estimate.max_x_std_m=1000",
+        # Time every decision, late or unsure (the smoke model's TTCs and sigmas are noise).
+        *(f"{key}={value}" for key, value in SMOKE_ESTIMATE.items()),
         *extra,
     ]
     config = load_config(overrides=overrides)

@@ -13,6 +13,7 @@ import pytest
 from pydantic import Field
 
 from evcatcher.testing.stack import TINY_SIZE_PX, free_port
+from services.infer.smoke import SMOKE_ESTIMATE
 from services.sensor.dataset.aedat import write_aedat4
 from services.sensor.dataset.format import ShotRecord, open_dataset
 from services.sensor.dataset.generate import generate_dataset, simulate_shot
@@ -636,10 +637,7 @@ def test_aedat4_replay_gives_the_commands_of_the_same_shots_from_memory(
             "infer.model_path": f'"{tiny_onnx}"',
             "behi.input_size_px": str(TINY_SIZE_PX),
             "estimate.mode": '"hardware"',
-            # The tiny model's estimates may fall before their own commit, and be unsure:
-            # keep every command.
-            "estimate.drop_late_decisions": "false",
-            "estimate.max_x_std_m": "1000",
+            **SMOKE_ESTIMATE,  # keep every command, late or unsure
             "source.replay_after": '["infer", "estimate", "actuate", "collector"]',
             **source,
         }

@@ -16,6 +16,11 @@ from services.infer.train import train
 from shared.config import BehiSettings, ModelSettings, TrainSettings
 from shared.sampleset import SampleSet
 
+# The [estimate] settings a stack serving the smoke model needs where every shot must reach a
+# rail command (benchmarks that time them, tests that count them): its TTCs and sigmas are
+# noise, so no decision is dropped for coming late or refused for being unsure.
+SMOKE_ESTIMATE = {"estimate.drop_late_decisions": "false", "estimate.max_x_std_m": "1000"}
+
 
 def smoke_model(
     folder: Path, *, size_px: int, behis_per_shot: int = 12, channels: int | None = None

@@ -39,7 +39,7 @@ import numpy as np
 import numpy.typing as npt
 from tqdm import tqdm
 
-from services.sensor.collect import REPORT_NAME as REPORT
+from services.sensor.collect import REPORT_NAME as COLLECT_REPORT
 from services.sensor.collect import read_report
 from services.sensor.dataset.flightfit import (
     PARAM_NAMES,
@@ -557,7 +557,7 @@ def _collected_truths(path: Path) -> dict[int, tuple[float, float, int, float]]:
             if "truth" in e
         }
     except (ValueError, KeyError, TypeError) as error:
-        raise DatasetError(f"{path / REPORT} is corrupt: {error}") from None
+        raise DatasetError(f"{path / COLLECT_REPORT} is corrupt: {error}") from None
 
 
 def autolabel_dataset(

@@ -60,6 +60,9 @@ NET_FLAGS := --lr 3e-4 --batch 32 --seed 0 --variant light \
 SIDESPIN := --set launcher.spin_axis_tilt_min_deg=-25 --set launcher.spin_axis_tilt_max_deg=25
 FAST := --set launcher.speed_min_mps=13 --set launcher.speed_max_mps=20
 MODEL_TRAIN_FLAGS := --epochs 5 --threads 2 --lr-schedule cosine --presence-head $(NET_FLAGS)
+# Flags added to that recipe for an experiment beside it, e.g.
+# `make -o model-data model MODEL_OUT=D MODEL_REPORTS=D MODEL_EXTRA="--thickness-augment 0.5"`.
+MODEL_EXTRA ?=
 
 .PHONY: model model-data
 model-data: setup
@@ -87,7 +90,7 @@ model: model-data
 	$(EVC) train --samples $(MODEL_DATA)/train.npz --samples $(MODEL_DATA)/train-fast.npz \
 		--samples $(MODEL_DATA)/neg-train.npz \
 		--val $(MODEL_DATA)/val.npz --val $(MODEL_DATA)/val-fast.npz --val $(MODEL_DATA)/neg-val.npz \
-		--out $(MODEL_OUT)/behi.pt $(MODEL_TRAIN_FLAGS) | tee $(MODEL_REPORTS)/behi-train.log
+		--out $(MODEL_OUT)/behi.pt $(MODEL_TRAIN_FLAGS) $(MODEL_EXTRA) | tee $(MODEL_REPORTS)/behi-train.log
 	$(EVC) export $(MODEL_OUT)/behi.pt $(MODEL_OUT)/behi.onnx
 	$(EVC) eval --model $(MODEL_OUT)/behi.pt --samples $(MODEL_DATA)/test.npz \
 		--negatives $(MODEL_DATA)/neg-test.npz --out $(MODEL_REPORTS)/behi-eval.md

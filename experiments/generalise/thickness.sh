@@ -6,7 +6,10 @@
 # the nominal test set, the sensor range ends (experiments/sensor_ranges/extremes.sh), the
 # independent emulator's shots (runs/emulate, `dataset emulate`) and the drawn-sensor
 # validation shots. Two fine-tunings of about 22 min each on 2 cores, then the evals.
-#   [MODEL=models/behi.pt] [EPOCHS=2] [SHARE=0.5] bash experiments/generalise/thickness.sh OUT
+# SCRATCH=1 also trains `scratch`: the shipped model's own recipe (`make model`) from scratch
+# with the augmentation, on the same data (about 50 min more on 2 cores).
+#   [MODEL=models/behi.pt] [EPOCHS=2] [SHARE=0.5] [SCRATCH=1] \
+#     bash experiments/generalise/thickness.sh OUT
 set -euo pipefail
 OUT=${1:?output folder}
 MODEL=${MODEL:-models/behi.pt}
@@ -16,7 +19,15 @@ EMU=${EMU:-runs/emulate}
 EVC=${EVC:-.venv/bin/evcatcher}
 EPOCHS=${EPOCHS:-2}
 SHARE=${SHARE:-0.5}
+SCRATCH=${SCRATCH:-0}
 mkdir -p "$OUT"
+models="base thick control"
+if [ "$SCRATCH" = 1 ]; then
+  models="$models scratch"
+  [ -f "$OUT/scratch/behi.pt" ] || make -o model-data -o setup model MODEL_DATA="$DATA" \
+    MODEL_OUT="$OUT/scratch" MODEL_REPORTS="$OUT/scratch" \
+    MODEL_EXTRA="--thickness-augment $SHARE"
+fi
 for name in thick control; do
   share=$SHARE; [ "$name" = control ] && share=0
   [ -f "$OUT/$name.pt" ] || $EVC train --init "$MODEL" --out "$OUT/$name.pt" \
@@ -32,8 +43,9 @@ compare="$compare --compare val=$DATA/val.npz --compare val-fast=$DATA/val-fast.
 for set in "$ENDS"/*.npz; do
   compare="$compare --compare $(basename "$set" .npz)=$set"
 done
-for name in base thick control; do
-  pt=$OUT/$name.pt; [ "$name" = base ] && pt=$MODEL
+for name in $models; do
+  pt=$OUT/$name.pt; [ "$name" = base ] && pt=$MODEL; [ "$name" = scratch ] && pt=$OUT/scratch/behi.pt
+  [ -f "$OUT/eval-$name.md" ] && continue  # judged before: delete the report to judge again
   # shellcheck disable=SC2086
   $EVC eval --model "$pt" --samples "$DATA/test.npz" $compare \
     --negatives "$DATA/neg-test.npz" --out "$OUT/eval-$name.md" >/dev/null

@@ -152,6 +152,46 @@ def test_no_mode_commits_an_estimate_wider_than_the_net(mode: TriggerMode) -> No
     assert committed[0].x_std_m <= 0.10
 
 
+def _run_out(policy: TriggerPolicy, preds: list[Prediction]) -> list[Decision | GiveUp]:
+    """Feed preds to a triggered policy, then tick it until its shot is over."""
+    policy.on_trigger(TRIGGER_S)
+    outcomes = [policy.on_prediction(p) for p in preds]
+    now = preds[-1].t_s
+    while policy.state == "open":
+        now += 0.01
+        outcomes.append(policy.on_tick(now))
+    return [o for o in outcomes if o is not None]
+
+
+@pytest.mark.parametrize("mode", TRIGGER_MODES)
+def test_no_mode_commits_an_impact_already_past(mode: TriggerMode) -> None:
+    # What a still scene of a real camera gave: a ball read at the rail, its TTC below zero
+    # from the first BEHI (the impact 50 ms before the trigger). Every mode holds with the
+    # reason; the same predictions with the flight's TTCs commit.
+    config = parse_config({"estimate": {"mode": mode}})
+    stream = _stream(30, sigma_m=0.005, seed=5)
+    past = [dataclasses.replace(p, ttc_s=-0.05 - (p.t_s - TRIGGER_S)) for p in stream]
+    policy = make_policy(config, rail_move_s=_rail_move_s)
+    ends = _run_out(policy, past)
+    assert ends
+    assert not any(isinstance(o, Decision) for o in ends)
+    first = ends[0]
+    assert isinstance(first, GiveUp)
+    assert not first.no_ball
+    match = re.fullmatch(
+        r"estimate past: its impact was due (\d+) ms before the commit, no move can catch it",
+        first.reason,
+    )
+    assert match is not None, first.reason
+    assert int(match.group(1)) >= 50
+    assert policy.n_past >= 1
+    policy = make_policy(config, rail_move_s=_rail_move_s)
+    committed = [o for o in _run_out(policy, stream) if isinstance(o, Decision)]
+    assert len(committed) == 1
+    assert committed[0].t_impact_s > committed[0].commit_time_s
+    assert policy.n_past == 0
+
+
 def test_network_ttc_commits_at_first_short_ttc() -> None:
     policy = NetworkTtcPolicy(EstimateSettings(ttc_commit_s=0.210))
     preds = _stream(25, sigma_m=0.01)  # ttc = 0.345, 0.335, ...: 0.205 at index 14

@@ -41,7 +41,9 @@ decision whose impact estimate lies more than a net's width beyond the soft limi
 absurd), and one beyond the soft limit is sent to the soft limit (the decision's
 `target_x_m`; its `x_impact_m` stays the estimate). A decision whose estimate's x_std is
 above `max_x_std_m` is refused the same way (counted in `n_uncertain`): a spread wider than
-the net is a guess, not an estimate.
+the net is a guess, not an estimate; so is one whose impact is not after the commit (counted
+in `n_past`): no move catches a ball that is already there, and what makes such estimates is
+an input that is not an incoming ball (a still scene read as a ball at the rail).
 
 A prediction whose `presence` (the network's probability that it sees an incoming ball) is
 below `min_presence` is taken but left out of the estimate. A shot where most predictions
@@ -230,6 +232,7 @@ class ShotPolicy(ABC):
         self._n_abandoned = 0
         self._n_out_of_reach = 0
         self._n_uncertain = 0
+        self._n_past = 0
         self._n_no_ball = 0
         self.reset()
 
@@ -272,6 +275,11 @@ class ShotPolicy(ABC):
     def n_uncertain(self) -> int:
         """Decisions refused because the estimate's x_std was above max_x_std_m."""
         return self._n_uncertain
+
+    @property
+    def n_past(self) -> int:
+        """Decisions refused because the estimated impact was not after the commit."""
+        return self._n_past
 
     @property
     def n_no_ball(self) -> int:
@@ -432,6 +440,17 @@ class ShotPolicy(ABC):
                 f"{self._settings.max_x_std_m * 1e3:.0f} mm"
             )
             return None
+        t_impact_s = self._origin_s + estimate.t_impact_s
+        if not t_impact_s > now_s:  # `not >`: NaN is refused too
+            # The estimate says the ball is already there: no move can catch it, and on a
+            # flight the shot could not have come to this; what makes such estimates is an
+            # input that is not an incoming ball.
+            self._n_past += 1
+            self._abandon(
+                f"estimate past: its impact was due {(now_s - t_impact_s) * 1e3:.0f} ms before "
+                "the commit, no move can catch it"
+            )
+            return None
         x_m = target_m = estimate.x_impact_m
         if self._reach is not None:
             # Beyond the net's reach the ball cannot be caught and the predictions are
@@ -448,7 +467,7 @@ class ShotPolicy(ABC):
         return Decision(
             x_impact_m=x_m,
             target_x_m=target_m,
-            t_impact_s=self._origin_s + estimate.t_impact_s,
+            t_impact_s=t_impact_s,
             commit_time_s=now_s,
             reason=reason,
             n_predictions=estimate.n,

@@ -59,9 +59,11 @@ NET_FLAGS := --lr 3e-4 --batch 32 --seed 0 --variant light \
 	--elapsed-input --coord-channels --ttc-from-impact --no-progress
 SIDESPIN := --set launcher.spin_axis_tilt_min_deg=-25 --set launcher.spin_axis_tilt_max_deg=25
 FAST := --set launcher.speed_min_mps=13 --set launcher.speed_max_mps=20
-MODEL_TRAIN_FLAGS := --epochs 5 --threads 2 --lr-schedule cosine --presence-head $(NET_FLAGS)
-# Flags added to that recipe for an experiment beside it, e.g.
-# `make -o model-data model MODEL_OUT=D MODEL_REPORTS=D MODEL_EXTRA="--thickness-augment 0.5"`.
+MODEL_TRAIN_FLAGS := --epochs 5 --threads 2 --lr-schedule cosine --presence-head \
+	--thickness-augment 0.5 $(NET_FLAGS)
+# Flags added to that recipe for an experiment beside it (a later flag wins), e.g. without
+# the augmentation: `make -o model-data model MODEL_OUT=D MODEL_REPORTS=D
+# MODEL_EXTRA="--thickness-augment 0"`.
 MODEL_EXTRA ?=
 
 .PHONY: model model-data

@@ -442,9 +442,9 @@ class ShotPolicy(ABC):
             return None
         t_impact_s = self._origin_s + estimate.t_impact_s
         if not t_impact_s > now_s:  # `not >`: NaN is refused too
-            # The estimate says the ball is already there: no move can catch it, and on a
-            # flight the shot could not have come to this; what makes such estimates is an
-            # input that is not an incoming ball.
+            # The estimate says the ball is already there: no move can catch it. No commit
+            # of the flight sets comes to this; a still scene read as a ball at the rail
+            # does (docs/results.md, "Refusal").
             self._n_past += 1
             self._abandon(
                 f"estimate past: its impact was due {(now_s - t_impact_s) * 1e3:.0f} ms before "

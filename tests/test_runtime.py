@@ -219,3 +219,25 @@ def test_a_shipped_model_refuses_a_rig_with_other_behi_settings() -> None:
         EvcatcherError, match=r"m holds BEHI settings this rig cannot read(.|\n)*recent_s"
     ):
         check_behi_settings(predictor, load_config().behi, model_path="m")
+
+
+@pytest.mark.parametrize(("size_px", "behis_per_shot"), [(32, 12), (16, 16)])
+def test_the_smoke_model_puts_the_impact_after_a_hardware_commit(
+    tmp_path: Path, size_px: int, behis_per_shot: int
+) -> None:
+    # What its docstring promises and the stack tests and benches rely on (the stack tests'
+    # 32 px model, bench_pipeline's 16 px one): whatever bits it sees in the first 160 ms,
+    # its impact (elapsed + TTC) falls after the 120 ms commit, so no policy holds its shots
+    # as "estimate past".
+    from services.infer.smoke import smoke_model
+
+    model = smoke_model(tmp_path, size_px=size_px, behis_per_shot=behis_per_shot)
+    predictor = load_predictor(model, "onnx", threads=1)
+    elapsed = np.arange(1, 17) * 0.01
+    rng = np.random.default_rng(1)
+    for density in (0.0, 0.05, 0.2):
+        shape = (elapsed.size, predictor.spec.in_channels, size_px, size_px)
+        bits = rng.random(shape) < density
+        out = predictor.predict_full(bits.astype(np.uint8), elapsed)
+        impact_s = elapsed + out.ttc_s
+        assert impact_s.min() > 0.16, (density, impact_s)

@@ -49,7 +49,7 @@ def smoke_model(
     train(
         samples,
         out_path=folder / "smoke.pt",
-        train_settings=TrainSettings(epochs=4, batch_size=8, learning_rate=1e-2),
+        train_settings=TrainSettings(epochs=40, batch_size=8, learning_rate=1e-2),
         model_settings=ModelSettings(variant="light", elapsed_input=True, ttc_from_impact=True),
         progress=False,
         log=lambda _: None,

@@ -1,8 +1,9 @@
 """A tiny model for plumbing checks: tests, the pipeline benchmark, a first deployment.
 
-It is trained for a few steps on random bits, so its x is noise, but it has the real
-network's inputs and outputs, infers in a fraction of a millisecond, and predicts TTCs that
-put the impact after the commit (0.35 s after the trigger), as a trained model's do.
+It is trained for a few steps on random bits, so its x is noise within a few centimetres of
+the centre, but it has the real network's inputs and outputs, infers in a fraction of a
+millisecond, and predicts TTCs that put the impact after the commit (about 0.35 s after the
+trigger), as a trained model's do.
 """
 
 from __future__ import annotations
@@ -37,7 +38,7 @@ def smoke_model(
         inputs=(rng.random((n, channels, size_px, size_px)) < 0.05).astype(np.uint8),
         t_s=t_s,
         elapsed_s=t_s,
-        x_m=rng.uniform(-0.1, 0.1, n),
+        x_m=rng.uniform(-0.02, 0.02, n),
         ttc_s=0.35 - t_s,
         shot=np.repeat(np.arange(shots, dtype=np.int32), behis_per_shot),
         impact_x_m=np.zeros(shots),

@@ -112,46 +112,6 @@ def test_hardware_counts_rejected_predictions() -> None:
     assert decisions[0][1].n_predictions == 11
 
 
-@pytest.mark.parametrize("mode", TRIGGER_MODES)
-def test_no_mode_commits_an_estimate_wider_than_the_net(mode: TriggerMode) -> None:
-    # Predictions each unsure by 0.2 m (and scattered by it): the fit's impact x std is far
-    # above max_x_std_m in every mode, which holds with the reason instead of sending the
-    # rail to a guess.
-    config = parse_config({"estimate": {"mode": mode}})
-    policy = make_policy(config, rail_move_s=_rail_move_s)
-    policy.on_trigger(TRIGGER_S)
-    outcomes = [policy.on_prediction(p) for p in _stream(30, sigma_m=0.2, seed=5)]
-    now = TRIGGER_S + 0.3
-    while policy.state == "open":
-        now += 0.01
-        outcomes.append(policy.on_tick(now))
-    # (The modes a prediction opens open a new shot on the next one, and hold again.)
-    ends = [o for o in outcomes if o is not None]
-    assert ends
-    assert not any(isinstance(o, Decision) for o in ends)
-    first = ends[0]
-    assert isinstance(first, GiveUp)
-    assert not first.no_ball
-    assert re.fullmatch(
-        r"estimate too uncertain: impact x std \d+ mm is above 100 mm", first.reason
-    )
-    assert policy.n_uncertain >= 1
-    policy.reset()
-    # The same predictions at the sigma of a seen flight commit.
-    policy.on_trigger(now)
-    tight = [
-        dataclasses.replace(p, t_s=p.t_s - TRIGGER_S + now)
-        for p in _stream(30, sigma_m=0.005, seed=5)
-    ]
-    committed = [d for _, d in _feed(policy, tight)]
-    while policy.state == "open":
-        now += 0.01
-        if isinstance(d := policy.on_tick(now), Decision):
-            committed.append(d)
-    assert len(committed) == 1
-    assert committed[0].x_std_m <= 0.10
-
-
 def _run_out(policy: TriggerPolicy, preds: list[Prediction]) -> list[Decision | GiveUp]:
     """Feed preds to a triggered policy, then tick it until its shot is over."""
     policy.on_trigger(TRIGGER_S)
@@ -161,6 +121,32 @@ def _run_out(policy: TriggerPolicy, preds: list[Prediction]) -> list[Decision | 
         now += 0.01
         outcomes.append(policy.on_tick(now))
     return [o for o in outcomes if o is not None]
+
+
+@pytest.mark.parametrize("mode", TRIGGER_MODES)
+def test_no_mode_commits_an_estimate_wider_than_the_net(mode: TriggerMode) -> None:
+    # Predictions each unsure by 0.2 m (and scattered by it): the fit's impact x std is far
+    # above max_x_std_m in every mode, which holds with the reason instead of sending the
+    # rail to a guess.
+    config = parse_config({"estimate": {"mode": mode}})
+    policy = make_policy(config, rail_move_s=_rail_move_s)
+    # (The modes a prediction opens open a new shot on the next one, and hold again.)
+    ends = _run_out(policy, _stream(30, sigma_m=0.2, seed=5))
+    assert ends
+    assert not any(isinstance(o, Decision) for o in ends)
+    first = ends[0]
+    assert isinstance(first, GiveUp)
+    assert not first.no_ball
+    assert re.fullmatch(
+        r"estimate too uncertain: impact x std \d+ mm is above 100 mm", first.reason
+    )
+    assert policy.n_uncertain >= 1
+    # The same predictions at the sigma of a seen flight commit.
+    policy = make_policy(config, rail_move_s=_rail_move_s)
+    tight = _stream(30, sigma_m=0.005, seed=5)
+    committed = [o for o in _run_out(policy, tight) if isinstance(o, Decision)]
+    assert len(committed) == 1
+    assert committed[0].x_std_m <= 0.10
 
 
 @pytest.mark.parametrize("mode", TRIGGER_MODES)
@@ -189,6 +175,13 @@ def test_no_mode_commits_an_impact_already_past(mode: TriggerMode) -> None:
     committed = [o for o in _run_out(policy, stream) if isinstance(o, Decision)]
     assert len(committed) == 1
     assert committed[0].t_impact_s > committed[0].commit_time_s
+    assert policy.n_past == 0
+    # With `drop_late_decisions` off (the benches of untrained models) the past stream commits.
+    lenient = parse_config({"estimate": {"mode": mode, "drop_late_decisions": False}})
+    policy = make_policy(lenient, rail_move_s=_rail_move_s)
+    committed = [o for o in _run_out(policy, past) if isinstance(o, Decision)]
+    assert len(committed) == 1
+    assert committed[0].t_impact_s <= committed[0].commit_time_s
     assert policy.n_past == 0
 
 

@@ -14,6 +14,7 @@ import pytest
 import torch
 
 from evcatcher.commands.train import register_export
+from evcatcher.testing.stack import TINY_SIZE_PX
 from services.infer.checkpoint import (
     Checkpoint,
     CheckpointError,
@@ -221,17 +222,20 @@ def test_a_shipped_model_refuses_a_rig_with_other_behi_settings() -> None:
         check_behi_settings(predictor, load_config().behi, model_path="m")
 
 
-@pytest.mark.parametrize(("size_px", "behis_per_shot"), [(32, 12), (16, 16)])
+@pytest.mark.parametrize("size_px", [TINY_SIZE_PX, 16])
 def test_the_smoke_model_puts_the_impact_after_a_hardware_commit(
-    tmp_path: Path, size_px: int, behis_per_shot: int
+    request: pytest.FixtureRequest, tmp_path: Path, size_px: int
 ) -> None:
     # What its docstring promises and the stack tests and benches rely on (the stack tests'
-    # 32 px model, bench_pipeline's 16 px one): whatever bits it sees in the first 160 ms,
-    # its impact (elapsed + TTC) falls after the 120 ms commit, so no policy holds its shots
-    # as "estimate past".
+    # model, the session's `tiny_onnx`; bench_pipeline's 16 px one, 16 BEHIs a shot):
+    # whatever bits it sees in the first 160 ms, its impact (elapsed + TTC) falls after the
+    # 120 ms commit, so no policy holds its shots as "estimate past".
     from services.infer.smoke import smoke_model
 
-    model = smoke_model(tmp_path, size_px=size_px, behis_per_shot=behis_per_shot)
+    if size_px == TINY_SIZE_PX:
+        model = request.getfixturevalue("tiny_onnx")
+    else:
+        model = smoke_model(tmp_path, size_px=size_px, behis_per_shot=16)
     predictor = load_predictor(model, "onnx", threads=1)
     elapsed = np.arange(1, 17) * 0.01
     rng = np.random.default_rng(1)

@@ -42,8 +42,9 @@ absurd), and one beyond the soft limit is sent to the soft limit (the decision's
 `target_x_m`; its `x_impact_m` stays the estimate). A decision whose estimate's x_std is
 above `max_x_std_m` is refused the same way (counted in `n_uncertain`): a spread wider than
 the net is a guess, not an estimate; so is one whose impact is not after the commit (counted
-in `n_past`): no move catches a ball that is already there, and what makes such estimates is
-an input that is not an incoming ball (a still scene read as a ball at the rail).
+in `n_past`, unless `drop_late_decisions` is off): no move catches a ball that is already
+there, and what makes such estimates is an input that is not an incoming ball (a still scene
+read as a ball at the rail).
 
 A prediction whose `presence` (the network's probability that it sees an incoming ball) is
 below `min_presence` is taken but left out of the estimate. A shot where most predictions
@@ -441,7 +442,7 @@ class ShotPolicy(ABC):
             )
             return None
         t_impact_s = self._origin_s + estimate.t_impact_s
-        if not t_impact_s > now_s:  # `not >`: NaN is refused too
+        if self._settings.drop_late_decisions and not t_impact_s > now_s:  # NaN is late too
             # The estimate says the ball is already there: no move can catch it. No commit
             # of the flight sets comes to this; a still scene read as a ball at the rail
             # does (docs/results.md, "Refusal").

@@ -10,10 +10,11 @@ It is also the commander the actuator's watchdog listens for: a Heartbeat every
 `estimate.heartbeat_period_s`, from the moment it serves (so before any command it sends).
 A shot the policy gives up (no prediction for `estimate.prediction_timeout_s`, no commit
 within `estimate.timeout_s`, no estimate from the predictions, an impact beyond the rail's
-reach, predictions that showed no incoming ball: the policy's `GiveUp`, with its reason) is
-given up with a safe command (`actuate.safe_action`: hold or centre) that says why, and a
-warning in the log; a shot the network saw no ball in says "no ball seen". So is a decision
-that comes after its own estimated impact (`estimate.drop_late_decisions`).
+reach, an estimate too uncertain or whose impact is not after the commit
+(`estimate.drop_late_decisions`), predictions that showed no incoming ball: the policy's
+`GiveUp`, with its reason) is given up with a safe command (`actuate.safe_action`: hold or
+centre) that says why, and a warning in the log; a shot the network saw no ball in says "no
+ball seen".
 
 Time: nothing polls. A timer thread sleeps until the next thing due (a heartbeat, the
 policy's `next_due_s`: a deadline or a timeout) and is woken early only when a trigger or a
@@ -232,14 +233,6 @@ class EstimateService:
         )
 
     def _commit(self, decision: Decision) -> None:
-        late = decision.t_impact_s <= decision.commit_time_s
-        if late and self.runtime.config.estimate.drop_late_decisions:
-            # The ball has (by the estimate's own reckoning) already crossed: a move now
-            # could only leave the rail away from the centre for the next shot.
-            self.runtime.count("dropped", self.runtime.keys.rail_command)
-            late_ms = (decision.commit_time_s - decision.t_impact_s) * 1e3
-            self._give_up(f"decision came {late_ms:.0f} ms after the estimated impact")
-            return
         estimate_ns = now_ns()
         stamps = self._last_stamps.model_copy(update={"estimate_ns": estimate_ns})
         x_m = float(np.clip(decision.target_x_m, -10, 10))

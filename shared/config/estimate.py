@@ -71,8 +71,9 @@ class EstimateSettings(Settings):
     prediction_timeout_s: float = Field(0.3, gt=0, le=10.0)
     # The heartbeat the actuator's watchdog waits for (actuate.watchdog_s): this often.
     heartbeat_period_s: float = Field(0.1, gt=0, le=10.0)
-    # Drop a decision that comes after its own estimated impact (the move could only leave
-    # the rail off-centre for the next shot). Off only for benchmarks with untrained models.
+    # No mode commits an estimate whose impact is not after the commit ("estimate past"):
+    # the move could only leave the rail off-centre for the next shot. Off only for
+    # benchmarks with untrained models.
     drop_late_decisions: bool = True
     # A prediction whose ball-present probability is below this is no flight (nothing, a
     # still or noisy scene, a ball crossing the view): the policy leaves it out, and a shot

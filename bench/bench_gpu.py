@@ -5,8 +5,10 @@ its checkpoint models/behi.pt) it times one BEHI and a batch of 12 (the hardware
 batch) on every provider this machine's onnxruntime offers (infer's own `OnnxPredictor`,
 asked for that provider alone, then checked to hold it; its input checks and calibration
 included) and on torch's CUDA device where torch has one, and on the CPU in both for the
-ratio, measured in the same run: median and p99 over --runs runs. Inputs are the network's
-raw inputs, numpy in and numpy out (host -> device copies included).
+ratio, measured in the same run: median and p99 over --runs runs, back to back and, for one
+BEHI, paced as the live stream calls it (one every --pace-ms, 10 by default: after each idle
+gap caches, and a GPU's clocks, start cold). Inputs are the network's raw inputs, numpy in
+and numpy out (host -> device copies included).
 
     .venv/bin/python bench/bench_gpu.py [--runs 200] [--require-gpu]
 
@@ -70,6 +72,9 @@ def main() -> None:
     parser.add_argument("--runs", type=int, default=200)
     parser.add_argument("--warmup", type=int, default=20)
     parser.add_argument("--threads", type=int, default=2, help="CPU threads")
+    parser.add_argument(
+        "--pace-ms", type=float, default=10.0, help="gap before each paced call (the BEHI period)"
+    )
     parser.add_argument("--require-gpu", action="store_true")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -103,15 +108,25 @@ def main() -> None:
         f"{args.model.name}: {shape[0]} x {shape[1]} x {shape[1]} inputs; median / p99 over "
         f"{args.runs} runs (ms), CPU with {args.threads} threads"
     )
-    print(f"{'runtime':28} {'1 BEHI':>17} {'batch of 12':>17} {'per BEHI in 12':>15}")
+    paced = f"1 every {args.pace_ms:g} ms"
+    print(f"{'runtime':28} {'1 BEHI':>17} {paced:>17} {'batch of 12':>17} {'per BEHI in 12':>15}")
     one, twelve = _inputs(1, *shape), _inputs(TRIGGER_BATCH, *shape)
     for name, _, call in runners:
         m1, p1 = percentiles(timed_ms(lambda c=call: c(*one), runs=args.runs, warmup=args.warmup))
+        mp, pp = percentiles(
+            timed_ms(
+                lambda c=call: c(*one),
+                runs=args.runs,
+                warmup=args.warmup,
+                pace_s=args.pace_ms / 1e3,
+            )
+        )
         m12, p12 = percentiles(
             timed_ms(lambda c=call: c(*twelve), runs=args.runs, warmup=args.warmup)
         )
         print(
-            f"{name:28} {m1:8.3f} / {p1:6.3f} {m12:8.3f} / {p12:6.3f} {m12 / TRIGGER_BATCH:15.3f}"
+            f"{name:28} {m1:8.3f} / {p1:6.3f} {mp:8.3f} / {pp:6.3f} {m12:8.3f} / {p12:6.3f} "
+            f"{m12 / TRIGGER_BATCH:15.3f}"
         )
 
 

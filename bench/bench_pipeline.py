@@ -10,9 +10,13 @@ window (the instant its last event was delivered) to the rail command arriving a
 subscriber on the command key, the hop the actuate service listens on.
 The services link to each other as network.links says (`--links`: peer to peer by default,
 or through the router). In the same run a bare zenoh put between two processes linked the same
-way (bench/common.py `bare_hop_ms`) is timed, and each stage is printed as a ratio to it, so
-the figures mean something on a loaded machine. Targets (docs/services.md): <= 1 ms p50, <= 2 ms
-p99 end to end; each stage's overhead <= 3x a bare hop.
+way (bench/common.py `bare_hop_ms`) is timed at two paces: one message every 10 ms, the pace
+of the BEHI stream each stage serves, and one every 2 ms. Each stage is printed as a ratio to
+the hop at the stream's pace, so the figures mean something on a loaded machine: a process
+woken once per 10 ms runs slower than one kept busy (its caches are cold), the hop as much as
+the services' own code. The end-to-end path is three such hops (sensor -> infer -> estimate ->
+the subscriber), printed beside it. Targets (docs/services.md): <= 1 ms p50, <= 2 ms p99 end
+to end; each stage's overhead <= 3x a bare hop.
 
 The run fails (exit 1) when fewer than 95 % of the shots reached a timed rail command.
 
@@ -46,6 +50,11 @@ from shared.wire import decode, encode
 SHOTS = 200
 QUICK_SHOTS = 10
 HOP_MESSAGES = 500
+# The paces the bare hop is timed at (s between messages): the BEHI stream's, and a busy one.
+STREAM_PACE_S = 0.010
+BUSY_PACE_S = 0.002
+# Hops on the timed path: sensor -> infer -> estimate -> the command's subscriber.
+PATH_HOPS = 3
 # Per-stage latencies of every command (ms), from its stamps.
 stages: dict[str, list[float]] = {}
 SIZE_PX = 16
@@ -55,8 +64,9 @@ safe_commands: list[str] = []
 
 def measure(
     model: Path, *, shots: int, hop_messages: int, links: str, extra: Sequence[str] = ()
-) -> tuple[np.ndarray, dict[str, float], np.ndarray]:
-    """Latencies (ms) of the timed shots, infer's own p50s, and the bare hop's latencies (ms)."""
+) -> tuple[np.ndarray, dict[str, float], dict[float, np.ndarray]]:
+    """Latencies (ms) of the timed shots, infer's own p50s, and the bare hop's latencies (ms)
+    at each pace (s between messages)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     overrides = [
         f'hosts.local.network.listen=["{endpoint}"]',
@@ -103,7 +113,10 @@ def measure(
             host.router.declare_subscriber(keys.stats_of("infer"), on_stats),
         ]
         fire = host.router.declare_publisher(keys.fire)
-        hop = bare_hop_ms(endpoint, links=links, count=hop_messages)
+        hop = {
+            pace: bare_hop_ms(endpoint, links=links, count=hop_messages, period_s=pace)
+            for pace in (STREAM_PACE_S, BUSY_PACE_S)
+        }
         for shot in range(shots + 5):
             got.clear()
             fire.put(encode(FireShot(shot_id=shot, seed=7)))
@@ -152,16 +165,20 @@ def main() -> None:
         f"only {latency.size} of {shots} shots reached a timed rail command "
         f"({len(safe_commands)} given up: {safe_commands[:3]})",
     )
-    hop_p50, hop_p99 = percentiles(hop)
+    hop_p50, hop_p99 = percentiles(hop[STREAM_PACE_S])
+    busy_p50, busy_p99 = percentiles(hop[BUSY_PACE_S])
     print(
         f"services linked {'peer to peer' if args.links == 'peer' else 'through the router'}; "
-        f"a bare zenoh hop between two processes linked so, {hop.size} messages: "
-        f"p50 {hop_p50:.3f} ms, p99 {hop_p99:.3f} ms"
+        f"a bare zenoh hop between two processes linked so, {hop[STREAM_PACE_S].size} messages "
+        f"one every {STREAM_PACE_S * 1e3:.0f} ms (the BEHI stream's pace): "
+        f"p50 {hop_p50:.3f} ms, p99 {hop_p99:.3f} ms; one every {BUSY_PACE_S * 1e3:.0f} ms: "
+        f"p50 {busy_p50:.3f} ms, p99 {busy_p99:.3f} ms"
     )
     print(
         f"last event of the 12th window -> rail command at a subscriber, {latency.size} shots: "
         f"p50 {np.percentile(latency, 50):.2f} ms, p99 {np.percentile(latency, 99):.2f} ms, "
-        f"max {latency.max():.2f} ms (target <= 1 ms p50, <= 2 ms p99)"
+        f"max {latency.max():.2f} ms (target <= 1 ms p50, <= 2 ms p99); "
+        f"its {PATH_HOPS} bare hops alone: {PATH_HOPS * hop_p50:.2f} ms"
     )
     if safe_commands:
         print(f"  ({len(safe_commands)} shots given up instead, not timed: {safe_commands[:3]})")
@@ -169,7 +186,8 @@ def main() -> None:
         p50, p99 = percentiles(values)
         print(
             f"  {stage:>20}: p50 {p50:.2f} ms, p99 {p99:.2f} ms, "
-            f"p50 = {p50 / hop_p50:.1f}x a bare hop (target <= 3x)"
+            f"p50 = {p50 / hop_p50:.1f}x a bare hop at the stream's pace (target <= 3x), "
+            f"{p50 / busy_p50:.1f}x at {BUSY_PACE_S * 1e3:.0f} ms"
         )
     print(
         f"of which queue + inference of the tiny model (p50 per BEHI): {infer_ms.get('queue+infer', float('nan')):.3f} ms"

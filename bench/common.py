@@ -63,12 +63,21 @@ def percentiles(values: npt.ArrayLike) -> tuple[float, float]:
     return float(np.percentile(array, 50)), float(np.percentile(array, 99))
 
 
-def timed_ms(call: Callable[[], object], *, runs: int, warmup: int) -> npt.NDArray[np.float64]:
-    """Wall time (ms, shape (runs,)) of each of `runs` calls, after `warmup` untimed ones."""
+def timed_ms(
+    call: Callable[[], object], *, runs: int, warmup: int, pace_s: float = 0.0
+) -> npt.NDArray[np.float64]:
+    """Wall time (ms, shape (runs,)) of each of `runs` calls, after `warmup` untimed ones.
+
+    pace_s > 0 sleeps that long before each timed call, as a live stream spaces its calls
+    (one BEHI every 10 ms): a call after an idle gap finds its caches cold, and on a shared
+    2-core machine that makes it up to 3x slower than the same call back to back.
+    """
     for _ in range(warmup):
         call()
     samples = np.empty(runs)
     for i in range(runs):
+        if pace_s > 0:
+            time.sleep(pace_s)
         start = time.perf_counter()
         call()
         samples[i] = (time.perf_counter() - start) * 1e3

@@ -103,6 +103,18 @@ def test_one_absurd_time_costs_no_later_shot_its_precision() -> None:
     assert command.issued_us == reference.issued_us
 
 
+def test_a_commit_sends_the_rail_command_before_the_committed_estimate() -> None:
+    # The rail waits on the command; the committed estimate is for the dashboard and the
+    # operator, so its publish must not sit on the path to the rail.
+    runtime = FakeRuntime(RigConfig())
+    EstimateService(runtime, rail_table=None)  # type: ignore[arg-type]
+    command = _shot(runtime, 1, time.time_ns() // 1000)
+    at = runtime.sent.index(command)
+    committed = [i for i, m in enumerate(runtime.sent) if isinstance(m, Estimate) and m.committed]
+    assert committed == [at + 1]
+    assert runtime.sent[at + 1].stamps.estimate_ns == command.stamps.estimate_ns > 0
+
+
 def test_a_late_prediction_of_a_finished_shot_does_not_reopen_it() -> None:
     # network_ttc commits on predictions alone. Shot 1 commits; a forged trigger (shot 2,
     # stamped far ahead) opens a shot the next tick gives up; then a straggler of shot 1

@@ -237,7 +237,6 @@ class EstimateService:
         stamps = self._last_stamps.model_copy(update={"estimate_ns": estimate_ns})
         x_m = float(np.clip(decision.target_x_m, -10, 10))
         reason = f"{decision.reason}: {decision.n_predictions} predictions, std {decision.x_std_m * 1e3:.1f} mm"
-        self._publish_estimate(committed=True, reason=reason, stamps=stamps)
         self._finished.append(self._shot_id)
         # A deadline commit records when it fell due: its deadline, or the prediction that
         # found the deadline passed.
@@ -254,6 +253,8 @@ class EstimateService:
                 stamps=stamps.model_copy(update={"command_ns": command_ns, "due_ns": due_ns}),
             )
         )
+        # The rail first: the committed estimate is for the dashboard and the operator.
+        self._publish_estimate(committed=True, reason=reason, stamps=stamps)
         self.runtime.record_latency("prediction->command", (command_ns - stamps.predict_ns) / 1e6)
         if due_ns:
             self.runtime.record_latency("deadline->command", (command_ns - due_ns) / 1e6)

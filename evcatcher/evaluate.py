@@ -135,6 +135,9 @@ def run_policy(
                     presence=1.0
                     if predictions.presence is None
                     else float(predictions.presence[i]),
+                    sigma_ttc_s=None
+                    if predictions.sigma_ttc_s is None
+                    else float(predictions.sigma_ttc_s[i]),
                 )
             )
             # A give-up does not end the shot here: the next prediction may open another

@@ -91,6 +91,9 @@ def _window(
                 sigma_m=float(predictions.sigma_m[i]),
                 ttc_s=float(predictions.ttc_s[i]),
                 presence=1.0 if presence is None else float(presence[i]),
+                sigma_ttc_s=None
+                if predictions.sigma_ttc_s is None
+                else float(predictions.sigma_ttc_s[i]),
             )
         )
         if outcome is not None:

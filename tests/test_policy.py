@@ -102,6 +102,29 @@ def test_hardware_commits_at_the_twelfth_prediction() -> None:
     assert policy.n_ignored == 20 + 1 + 8
 
 
+@pytest.mark.parametrize("mode", TRIGGER_MODES)
+def test_every_mode_weighs_the_impact_time_by_the_ttc_sigma(mode: TriggerMode) -> None:
+    # The first eight TTCs 80 ms late and unsure (sigma 120 ms), then exact and sure (8 ms).
+    def stream() -> list[Prediction]:
+        out = []
+        for i, pred in enumerate(_stream(30, sigma_m=0.005)):
+            late, sigma_ttc = (0.080, 0.120) if i < 8 else (0.0, 0.008)
+            out.append(dataclasses.replace(pred, ttc_s=pred.ttc_s + late, sigma_ttc_s=sigma_ttc))
+        return out
+
+    def decision(weights: str) -> Decision:
+        config = parse_config({"estimate": {"mode": mode, "ttc_weights": weights}})
+        policy = make_policy(config, rail_move_s=_rail_move_s)
+        outcomes = [d for d in _run_out(policy, stream()) if isinstance(d, Decision)]
+        assert len(outcomes) == 1
+        return outcomes[0]
+
+    sigma, equal = decision("sigma"), decision("equal")
+    true_s = TRIGGER_S + IMPACT_S
+    assert abs(sigma.t_impact_s - true_s) < 0.25 * abs(equal.t_impact_s - true_s)
+    assert abs(sigma.t_impact_s - true_s) < 0.010
+
+
 def test_hardware_counts_rejected_predictions() -> None:
     policy = HardwarePolicy(EstimateSettings(), behi_count=12)
     preds = _stream(12, sigma_m=0.01)

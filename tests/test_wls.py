@@ -302,3 +302,65 @@ def test_drag_estimator_recovers_a_drag_flight_the_line_misses() -> None:
     drag.reset()
     assert drag.n == 0
     assert not drag.ready
+
+
+def test_ttc_weights_count_each_impact_time_by_its_sigma() -> None:
+    t = T_S
+    x = _line(t)
+    sigma = np.full(t.shape, 0.005)
+    # Early TTCs 90 ms late and unsure (sigma 100 ms), the last four exact and sure (10 ms).
+    sure = np.arange(t.size) >= 8
+    ttc = IMPACT_S - t + np.where(sure, 0.0, 0.090)
+    sigma_ttc = np.where(sure, 0.010, 0.100)
+    equal = estimate_impact(t, x, sigma, ttc)
+    weighted = estimate_impact(t, x, sigma, ttc, ttc_weight=1.0 / sigma_ttc**2)
+    assert equal.t_impact_s == pytest.approx(IMPACT_S + 0.060)
+    # 8 predictions weigh 100 each, 4 weigh 10,000: 90 ms * 800 / 40,800 late.
+    assert weighted.t_impact_s == pytest.approx(IMPACT_S + 0.090 * 800 / 40_800)
+    assert abs(weighted.x_impact_m - _line(IMPACT_S)) < 0.05 * abs(
+        equal.x_impact_m - _line(IMPACT_S)
+    )
+    # The spread is the weighted one over the effective count: far below the plain mean's.
+    assert 0 < weighted.t_std_s < 0.6 * equal.t_std_s
+    # Equal weights of any size are the paper's mean, to the last digit.
+    same = estimate_impact(t, x, sigma, ttc, ttc_weight=np.full(t.shape, 400.0))
+    assert same.t_impact_s == pytest.approx(equal.t_impact_s, rel=1e-12)
+    assert same.t_std_s == pytest.approx(equal.t_std_s, rel=1e-9)
+    with pytest.raises(EstimateError, match="ttc_weight"):
+        estimate_impact(t, x, sigma, ttc, ttc_weight=np.zeros(t.shape))
+    with pytest.raises(EstimateError, match="ttc_weight"):
+        estimate_impact(t, x, sigma, ttc, ttc_weight=np.ones(3))
+
+
+@pytest.mark.parametrize("window", [0, 5])
+def test_online_ttc_weights_match_batch(window: int) -> None:
+    from services.estimate.wls import DragImpactEstimator, DragWarp
+    from shared.config import BallSettings, LauncherSettings
+
+    rng = np.random.default_rng(5)
+    n = 20
+    t = np.sort(rng.uniform(0.0, 0.3, n))
+    sigma = rng.uniform(0.002, 0.02, n)
+    x = 0.1 + 0.8 * t + sigma * rng.standard_normal(n)
+    ttc = 0.35 - t + rng.normal(0, 0.05, n)
+    sigma_ttc = rng.uniform(0.01, 0.2, n)
+    online = OnlineImpactEstimator(impact_window=window, ttc_weighted=True)
+    plain = OnlineImpactEstimator(impact_window=window)
+    warp = DragWarp.of(BallSettings(), LauncherSettings())
+    drag = DragImpactEstimator(warp, impact_window=window, ttc_weighted=True)
+    for i in range(n):
+        row = (float(t[i]), float(x[i]), float(sigma[i]), float(ttc[i]), float(sigma_ttc[i]))
+        assert online.add(*row) and plain.add(*row) and drag.add(*row)
+    batch = estimate_impact(t, x, sigma, ttc, impact_window=window, ttc_weight=sigma_ttc**-2)
+    a = online.estimate()
+    for name in ("x_impact_m", "t_impact_s", "x_std_m", "t_std_s"):
+        assert getattr(a, name) == pytest.approx(getattr(batch, name), rel=1e-9)
+    # Without ttc_weighted the sigmas are ignored: the paper's mean.
+    reference = estimate_impact(t, x, sigma, ttc, impact_window=window)
+    assert plain.estimate().t_impact_s == pytest.approx(reference.t_impact_s, rel=1e-12)
+    assert a.t_impact_s != pytest.approx(reference.t_impact_s, rel=1e-3)
+    # The drag clock reads its warp from the same weighted impact time.
+    assert drag.estimate().t_impact_s == pytest.approx(a.t_impact_s, rel=1e-9)
+    # A TTC without a sigma counts as 1 s of spread: next to nothing against these.
+    assert online.ttc_weight(None) == online.ttc_weight(math.nan) == 1.0
+    assert plain.ttc_weight(0.01) == 1.0

@@ -139,13 +139,14 @@ class CurveImpactEstimator(RefittingEstimator):
         curve_accel_std_mps2: float,
         weighted: bool = True,
         impact_window: int = 0,
+        ttc_weighted: bool = False,
     ) -> None:
         if not curve_accel_std_mps2 > 0:
             raise EstimateError(
                 f"curve_accel_std_mps2 is {curve_accel_std_mps2}; the curvature prior's std "
                 "must be positive (inf: no prior)"
             )
-        super().__init__(weighted=weighted, impact_window=impact_window)
+        super().__init__(weighted=weighted, impact_window=impact_window, ttc_weighted=ttc_weighted)
         self._warp = warp
         # Each coefficient is half an acceleration (x = ... + c w^2).
         self._prior_std = 0.5 * curve_accel_std_mps2

@@ -111,7 +111,8 @@ class Prediction:
     """A BEHI's time (rig clock), the ball's x, its sigma and the time to collision.
 
     `index` is the BEHI's number in its shot (0, 1, ...), -1 when unknown; `presence` the
-    probability that the BEHI shows an incoming ball (1 from a model without a presence head).
+    probability that the BEHI shows an incoming ball (1 from a model without a presence head);
+    `sigma_ttc_s` the TTC's sigma (None from a model without one).
     """
 
     t_s: float
@@ -120,6 +121,7 @@ class Prediction:
     ttc_s: float
     index: int = -1
     presence: float = 1.0
+    sigma_ttc_s: float | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -181,6 +183,7 @@ def _estimator(
     settings: EstimateSettings, warp: DragWarp | None
 ) -> OnlineImpactEstimator | DragImpactEstimator | CurveImpactEstimator:
     """The estimator of settings.motion_model: the line without a warp, else on its clock."""
+    ttc_weighted = settings.ttc_weights == "sigma"
     if settings.motion_model == "curve":
         if warp is None:
             raise TypeError('estimate.motion_model "curve" needs the drag clock (warp)')
@@ -189,13 +192,19 @@ def _estimator(
             curve_accel_std_mps2=settings.curve_accel_std_mps2,
             weighted=settings.weighted,
             impact_window=settings.impact_window,
+            ttc_weighted=ttc_weighted,
         )
     if warp is None:
         return OnlineImpactEstimator(
-            weighted=settings.weighted, impact_window=settings.impact_window
+            weighted=settings.weighted,
+            impact_window=settings.impact_window,
+            ttc_weighted=ttc_weighted,
         )
     return DragImpactEstimator(
-        warp, weighted=settings.weighted, impact_window=settings.impact_window
+        warp,
+        weighted=settings.weighted,
+        impact_window=settings.impact_window,
+        ttc_weighted=ttc_weighted,
     )
 
 
@@ -327,7 +336,11 @@ class ShotPolicy(ABC):
             self._n_absent += 1
             return self._outcome(self._after_prediction(pred, accepted=False))
         accepted = self._estimator.add(
-            pred.t_s - self._origin_s, pred.x_m, pred.sigma_m, pred.ttc_s
+            pred.t_s - self._origin_s,
+            pred.x_m,
+            pred.sigma_m,
+            pred.ttc_s,
+            getattr(pred, "sigma_ttc_s", None),
         )
         return self._outcome(self._after_prediction(pred, accepted=accepted))
 

@@ -182,6 +182,7 @@ class EstimateService:
                     ttc_s=message.ttc_s,
                     index=message.index,
                     presence=message.presence,
+                    sigma_ttc_s=message.sigma_ttc_s,
                 ),
                 received_s=self._clock.now_s(),
             )

@@ -86,6 +86,10 @@ class ImpactEstimate:
         return (self.b0_m, self.b1_mps)
 
 
+# The smallest TTC sigma a weight is taken from (s): a model's sigma floor, not a vote of 1e6.
+MIN_TTC_SIGMA_S = 0.001
+
+
 class _Moments:
     """Running sums sum(u), sum(u t), sum(u t^2), sum(u x), sum(u t x), sum(u x^2)."""
 
@@ -138,14 +142,17 @@ def _solve(
     s_tau_s: float,
     s_tau2_s2: float,
     weighted: bool,
+    s_u: float | None = None,
+    s_uu: float | None = None,
 ) -> ImpactEstimate:
     """The estimate from moment sums of t - t0_s and x - x0_m.
 
     `fit` holds the fit weights w, `chi` the weights 1/sigma^2 of the chi-square, `spread`
     the weights w^2 sigma^2 of the sandwich (None when weighted: it equals `fit`).
-    `s_tau_s`, `s_tau2_s2` are sum(d) and sum(d^2) of d = t + ttc - t0_s - tau0_s over the
-    n_tau predictions the impact time averages, where tau0_s is the first prediction's ttc:
-    an exact t + ttc then has an exact zero spread.
+    `s_tau_s`, `s_tau2_s2` are sum(u d) and sum(u d^2) of d = t + ttc - t0_s - tau0_s over the
+    n_tau predictions the impact time averages, where tau0_s is the first prediction's ttc
+    (an exact t + ttc then has an exact zero spread), with each prediction's weight u in the
+    impact time: s_u = sum(u), s_uu = sum(u^2) (None: every u is 1, s_u = s_uu = n_tau).
     """
     if n < 2:
         raise EstimateError(f"an impact estimate needs at least 2 predictions, got {n}")
@@ -181,12 +188,15 @@ def _solve(
         reduced_chi2 = max(chi2, 0.0) / (n - 2)
         scale = max(1.0, reduced_chi2)
 
-    d_mean_s = s_tau_s / n_tau
-    tau_var_s2 = (
-        max(s_tau2_s2 - n_tau * d_mean_s * d_mean_s, 0.0) / (n_tau - 1) if n_tau > 1 else 0.0
-    )
+    # The weighted mean of d and its std: the weighted spread over the effective count
+    # n_eff = s_u^2 / s_uu (n_tau with equal weights, where this is the plain sample std).
+    total_u = float(n_tau) if s_u is None else s_u
+    n_eff = float(n_tau) if s_u is None or s_uu is None or s_uu <= 0 else s_u * s_u / s_uu
+    d_mean_s = s_tau_s / total_u
+    spread_s2 = max(s_tau2_s2 / total_u - d_mean_s * d_mean_s, 0.0)
+    tau_var_s2 = spread_s2 * n_eff / (n_eff - 1) if n_eff > 1 + 1e-9 else 0.0
     tau_mean_s = tau0_s + d_mean_s
-    t_std_s = math.sqrt(tau_var_s2 / n_tau)
+    t_std_s = math.sqrt(tau_var_s2 / n_eff)
     line_var_m2 = scale * (c00 + 2.0 * c01 * tau_mean_s + c11 * tau_mean_s * tau_mean_s)
     line_std_m = math.sqrt(max(line_var_m2, 0.0))
     x_std_m = math.sqrt(line_std_m * line_std_m + b1 * b1 * t_std_s * t_std_s)
@@ -223,6 +233,7 @@ def estimate_impact(
     *,
     weighted: bool = True,
     impact_window: int = 0,
+    ttc_weight: npt.ArrayLike | None = None,
 ) -> ImpactEstimate:
     """Fit the line to N predictions and extrapolate it to the mean predicted impact time.
 
@@ -230,6 +241,7 @@ def estimate_impact(
     prediction's time, ball x, its sigma (> 0) and time to collision. `weighted=False` is the
     ablation with equal weights (sigma then only feeds the uncertainty). `impact_window`
     K > 0 averages the impact time over the last K predictions only (0: all, the paper).
+    `ttc_weight` (N,) > 0 weighs each prediction's t + ttc in that mean (None: equally).
     Raises EstimateError on N < 2, mismatched shapes, non-finite values, sigma <= 0, or
     times that are all equal.
     """
@@ -256,7 +268,13 @@ def estimate_impact(
     t0_s, x0_m, tau0_s = float(t[0]), float(x[0]), float(ttc[0])
     dt = t - t0_s
     dx = x - x0_m
-    tau = (dt + (ttc - tau0_s))[-impact_window if impact_window > 0 else 0 :]
+    first = -impact_window if impact_window > 0 else 0
+    tau = (dt + (ttc - tau0_s))[first:]
+    u = None if ttc_weight is None else _as_vector("ttc_weight", ttc_weight)
+    if u is not None:
+        if u.shape[0] != n or not (u > 0).all():
+            raise EstimateError(f"ttc_weight must hold {n} positive weights, got {u.tolist()}")
+        u = u[first:]
     chi = _Moments.of(inv_var, dt, dx)
     if weighted:
         fit, spread = chi, None
@@ -271,9 +289,11 @@ def estimate_impact(
         fit=fit,
         chi=chi,
         spread=spread,
-        s_tau_s=float(np.sum(tau)),
-        s_tau2_s2=float(np.sum(tau * tau)),
+        s_tau_s=float(np.sum(tau if u is None else u * tau)),
+        s_tau2_s2=float(np.sum(tau * tau if u is None else u * tau * tau)),
         weighted=weighted,
+        s_u=None if u is None else float(np.sum(u)),
+        s_uu=None if u is None else float(np.sum(u * u)),
     )
 
 
@@ -285,13 +305,20 @@ class OnlineImpactEstimator:
     last `impact_window` predictions when it is > 0: the sums over at most K kept values);
     `estimate` solves them in O(1). A prediction that is non-finite or has sigma <= 0 is
     rejected: `add` returns False and counts it in `n_rejected`.
+
+    `ttc_weighted` (ours, `estimate.ttc_weights = "sigma"`) weighs each prediction's t + ttc
+    in the impact time by 1 / sigma_ttc^2, its TTC sigma (`ttc_weight`), as the line weighs
+    x by 1 / sigma^2; otherwise every one counts the same (the paper's mean).
     """
 
-    def __init__(self, *, weighted: bool = True, impact_window: int = 0) -> None:
+    def __init__(
+        self, *, weighted: bool = True, impact_window: int = 0, ttc_weighted: bool = False
+    ) -> None:
         if impact_window < 0:
             raise EstimateError(f"impact_window is {impact_window}; it must be >= 0 (0: all)")
         self._weighted = weighted
         self._impact_window = impact_window
+        self._ttc_weighted = ttc_weighted
         self.reset()
 
     def reset(self) -> None:
@@ -306,7 +333,10 @@ class OnlineImpactEstimator:
         self._spread: _Moments | None = None if self._weighted else _Moments()
         self._s_tau_s = 0.0
         self._s_tau2_s2 = 0.0
-        self._recent_tau: deque[float] = deque(maxlen=self._impact_window or None)
+        self._s_u = 0.0
+        self._s_uu = 0.0
+        # (tau, its weight u) of the latest impact_window predictions.
+        self._recent_tau: deque[tuple[float, float]] = deque(maxlen=self._impact_window or None)
 
     @property
     def weighted(self) -> bool:
@@ -315,6 +345,19 @@ class OnlineImpactEstimator:
     @property
     def impact_window(self) -> int:
         return self._impact_window
+
+    @property
+    def ttc_weighted(self) -> bool:
+        return self._ttc_weighted
+
+    def ttc_weight(self, sigma_ttc_s: float | None) -> float:
+        """A prediction's weight in the impact time: 1 / sigma_ttc^2 when ttc_weighted (a
+        TTC without a finite sigma counts as 1 s of spread), else 1."""
+        if not self._ttc_weighted:
+            return 1.0
+        if sigma_ttc_s is None or not (math.isfinite(sigma_ttc_s) and sigma_ttc_s > 0):
+            return 1.0
+        return 1.0 / max(sigma_ttc_s, MIN_TTC_SIGMA_S) ** 2
 
     @property
     def n(self) -> int:
@@ -331,8 +374,11 @@ class OnlineImpactEstimator:
         """Whether `estimate` can answer: two or more predictions at different times."""
         return self._n >= 2 and _spans_time(self._fit)
 
-    def add(self, t_s: float, x_m: float, sigma_m: float, ttc_s: float) -> bool:
-        """Take one prediction (scalars: time, x, sigma, TTC); False if it was rejected."""
+    def add(
+        self, t_s: float, x_m: float, sigma_m: float, ttc_s: float, sigma_ttc_s: float | None = None
+    ) -> bool:
+        """Take one prediction (scalars: time, x, sigma, TTC and its sigma, None where the
+        model gives none); False if it was rejected."""
         variance = sigma_m * sigma_m
         if not (
             math.isfinite(t_s)
@@ -354,11 +400,14 @@ class OnlineImpactEstimator:
             self._fit.add(1.0, dt, dx)
             self._spread.add(variance, dt, dx)
         tau = dt + (ttc_s - self._tau0_s)
+        u = self.ttc_weight(sigma_ttc_s)
         if self._impact_window:
-            self._recent_tau.append(tau)
+            self._recent_tau.append((tau, u))
         else:
-            self._s_tau_s += tau
-            self._s_tau2_s2 += tau * tau
+            self._s_tau_s += u * tau
+            self._s_tau2_s2 += u * tau * tau
+            self._s_u += u
+            self._s_uu += u * u
         self._n += 1
         return True
 
@@ -367,9 +416,13 @@ class OnlineImpactEstimator:
         if self._impact_window:
             # At most K values: summed afresh, so no running sum drifts as values leave.
             recent = self._recent_tau
-            n_tau, s_tau, s_tau2 = len(recent), sum(recent), sum(v * v for v in recent)
+            n_tau = len(recent)
+            s_tau = sum(u * v for v, u in recent)
+            s_tau2 = sum(u * v * v for v, u in recent)
+            s_u, s_uu = sum(u for _, u in recent), sum(u * u for _, u in recent)
         else:
             n_tau, s_tau, s_tau2 = self._n, self._s_tau_s, self._s_tau2_s2
+            s_u, s_uu = self._s_u, self._s_uu
         return _solve(
             n=self._n,
             n_tau=n_tau,
@@ -382,6 +435,8 @@ class OnlineImpactEstimator:
             s_tau_s=s_tau,
             s_tau2_s2=s_tau2,
             weighted=self._weighted,
+            s_u=s_u,
+            s_uu=s_uu,
         )
 
 
@@ -431,14 +486,18 @@ class RefittingEstimator:
     spread, which makes the line ready, survives it.
     """
 
-    def __init__(self, *, weighted: bool, impact_window: int) -> None:
-        self._line = OnlineImpactEstimator(weighted=weighted, impact_window=impact_window)
+    def __init__(self, *, weighted: bool, impact_window: int, ttc_weighted: bool = False) -> None:
+        self._line = OnlineImpactEstimator(
+            weighted=weighted, impact_window=impact_window, ttc_weighted=ttc_weighted
+        )
         self._rows: list[tuple[float, float, float, float]] = []
+        self._ttc_weights: list[float] = []
 
     def reset(self) -> None:
         """Forget every prediction (a new shot)."""
         self._line.reset()
         self._rows.clear()
+        self._ttc_weights.clear()
 
     @property
     def weighted(self) -> bool:
@@ -460,11 +519,14 @@ class RefittingEstimator:
     def ready(self) -> bool:
         return self._line.ready
 
-    def add(self, t_s: float, x_m: float, sigma_m: float, ttc_s: float) -> bool:
-        """Take one prediction (scalars: time, x, sigma, TTC); False if it was rejected."""
-        if not self._line.add(t_s, x_m, sigma_m, ttc_s):
+    def add(
+        self, t_s: float, x_m: float, sigma_m: float, ttc_s: float, sigma_ttc_s: float | None = None
+    ) -> bool:
+        """Take one prediction (as `OnlineImpactEstimator.add`); False if it was rejected."""
+        if not self._line.add(t_s, x_m, sigma_m, ttc_s, sigma_ttc_s):
             return False
         self._rows.append((t_s, x_m, sigma_m, ttc_s))
+        self._ttc_weights.append(self._line.ttc_weight(sigma_ttc_s))
         return True
 
 
@@ -476,8 +538,15 @@ class DragImpactEstimator(RefittingEstimator):
     a few dozen. Times are seconds since the launch (the policy's shot origin, the trigger).
     """
 
-    def __init__(self, warp: DragWarp, *, weighted: bool = True, impact_window: int = 0) -> None:
-        super().__init__(weighted=weighted, impact_window=impact_window)
+    def __init__(
+        self,
+        warp: DragWarp,
+        *,
+        weighted: bool = True,
+        impact_window: int = 0,
+        ttc_weighted: bool = False,
+    ) -> None:
+        super().__init__(weighted=weighted, impact_window=impact_window, ttc_weighted=ttc_weighted)
         self._warp = warp
 
     def estimate(self) -> ImpactEstimate:
@@ -493,4 +562,5 @@ class DragImpactEstimator(RefittingEstimator):
             t + ttc - warped,
             weighted=self.weighted,
             impact_window=self._line.impact_window,
+            ttc_weight=self._ttc_weights if self._line.ttc_weighted else None,
         )

@@ -61,6 +61,10 @@ class EstimateSettings(Settings):
     # The impact time is the mean of t + ttc over every prediction since the trigger (0, the
     # paper) or over the latest K (ours): the network's TTC improves as the ball nears.
     impact_window: int = Field(0, ge=0, le=1000)
+    # How each prediction counts in that mean: "sigma" (ours) by 1 / sigma_ttc^2, the
+    # network's own TTC sigma, as the line weighs x by 1 / sigma^2; "equal" the paper's. A
+    # model without a TTC sigma counts every one the same either way (docs/perception.md).
+    ttc_weights: Literal["equal", "sigma"] = "sigma"
     # A shot with no commit this long after it opened is given up: a safe command
     # (actuate.safe_action) with the reason, and a warning in the log.
     timeout_s: float = Field(1.0, gt=0, le=60.0)

@@ -350,7 +350,9 @@ def test_online_ttc_weights_match_batch(window: int) -> None:
     drag = DragImpactEstimator(warp, impact_window=window, ttc_weighted=True)
     for i in range(n):
         row = (float(t[i]), float(x[i]), float(sigma[i]), float(ttc[i]), float(sigma_ttc[i]))
-        assert online.add(*row) and plain.add(*row) and drag.add(*row)
+        assert online.add(*row)
+        assert plain.add(*row)
+        assert drag.add(*row)
     batch = estimate_impact(t, x, sigma, ttc, impact_window=window, ttc_weight=sigma_ttc**-2)
     a = online.estimate()
     for name in ("x_impact_m", "t_impact_s", "x_std_m", "t_std_s"):

@@ -34,7 +34,7 @@ point weighed 1 / mean(sigma^2) so that the prior keeps its strength) the sandwi
 perfect perception it leaves 0.3 mm on sidespin flights where the drag line leaves 35 mm;
 with a network's errors a looser prior follows them further. With N > 4 it is scaled by max(1, chi2_nu), chi2_nu = sum(r_i^2 / sigma_i^2)
 / (N - 4), as the line's is (services/estimate/wls.py). The impact time, its std and their
-part in x_std are the line's: T = mean(t + ttc) over the latest `impact_window` predictions,
+part in x_std are the line's: T = the (weighted) mean of t + ttc over the latest `impact_window` predictions,
 x_std^2 = var(b0) + (dx/dw at T)^2 t_std^2.
 """
 
@@ -127,7 +127,7 @@ def fit_curve(
 class CurveImpactEstimator(RefittingEstimator):
     """`OnlineImpactEstimator`'s interface, fitting the drag clock's curve (module docstring).
 
-    The impact time T (the mean of t + ttc, as the paper) sets the warp and the origin of u,
+    The impact time T (the line's weighted mean of t + ttc) sets the warp and the origin of u,
     so `estimate` refits the accepted predictions: O(N) per estimate, N <= a few dozen.
     Times are seconds since the launch (the policy's shot origin, the trigger).
     """

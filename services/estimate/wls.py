@@ -16,6 +16,10 @@ model: 70 ms of impact-time error per frame in the first 50 ms, 20-30 ms past 20
 the paper's mean over every prediction since the trigger keeps the early, poor ones; the
 line itself is still fitted to every prediction.
 
+Ours, `ttc_weighted` (`estimate.ttc_weights = "sigma"`, the default): t_bar is the mean
+weighted by u_i = 1 / sigma_ttc_i^2, the network's own TTC sigma, so the early, unsure
+predictions count for what they say they are worth (equal u: the paper's mean).
+
 Uncertainty, the number the confidence trigger commits on:
 
 - The line's covariance is the sandwich (T'WT)^-1 T'W Sigma W T (T'WT)^-1 with the fit's
@@ -28,7 +32,8 @@ Uncertainty, the number the confidence trigger commits on:
   the sigmas claim. That floor is deliberate: two points, or a lucky run of points on a
   line, must not claim a near-zero error and make the confidence trigger commit early.
 - The impact time's std is std(t_i + ttc_i) / sqrt(M) over the M predictions it averages
-  (sample std, M - 1 degrees of freedom; none with M = 1); it reaches x through the slope:
+  (sample std, M - 1 degrees of freedom; none with M = 1; with weights u the weighted std
+  over the effective count M = (sum u)^2 / sum u^2); it reaches x through the slope:
   x_std^2 = var(line at t_bar) + b1^2 t_std^2.
   The x and TTC errors are taken as independent.
 
@@ -533,7 +538,7 @@ class RefittingEstimator:
 class DragImpactEstimator(RefittingEstimator):
     """`OnlineImpactEstimator`'s interface, fitting the line on the drag-warped clock.
 
-    The impact time T (the mean of t + ttc, as the paper) sets the warp, and T changes with
+    The impact time T (the mean of t + ttc, weighted by `ttc_weighted`) sets the warp, and T changes with
     every prediction, so `estimate` refits the accepted predictions: O(N) per estimate, N <=
     a few dozen. Times are seconds since the launch (the policy's shot origin, the trigger).
     """

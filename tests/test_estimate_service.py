@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import threading
 import time
 from collections.abc import Callable
@@ -10,7 +11,7 @@ from typing import Any
 import pytest
 
 from services.estimate.service import EstimateService
-from shared.config import RigConfig
+from shared.config import RigConfig, parse_config
 from shared.keys import Keys
 from shared.messages import Estimate, Heartbeat, Prediction, RailCommand, RailTable, ShotStart
 from shared.topology import Topic
@@ -113,6 +114,22 @@ def test_a_commit_sends_the_rail_command_before_the_committed_estimate() -> None
     committed = [i for i, m in enumerate(runtime.sent) if isinstance(m, Estimate) and m.committed]
     assert committed == [at + 1]
     assert runtime.sent[at + 1].stamps.estimate_ns == command.stamps.estimate_ns > 0
+
+
+def test_the_curve_in_the_hardware_mode_warns_at_start(caplog: pytest.LogCaptureFixture) -> None:
+    # 12 predictions of the shipped model leave the curve's impact x std at 127-178 mm, above
+    # max_x_std_m: every shot would be held, so the operator is told when the service starts.
+    curve = parse_config({"estimate": {"motion_model": "curve"}})
+    with caplog.at_level(logging.WARNING, logger="evcatcher.estimate"):
+        EstimateService(FakeRuntime(curve), rail_table=None)  # type: ignore[arg-type]
+    assert "too uncertain" in caplog.text
+    caplog.clear()
+    drag = parse_config({"estimate": {"motion_model": "drag"}})
+    streaming = parse_config({"estimate": {"mode": "network_ttc", "motion_model": "curve"}})
+    with caplog.at_level(logging.WARNING, logger="evcatcher.estimate"):
+        EstimateService(FakeRuntime(drag), rail_table=None)  # type: ignore[arg-type]
+        EstimateService(FakeRuntime(streaming), rail_table=None)  # type: ignore[arg-type]
+    assert caplog.text == ""
 
 
 def test_a_late_prediction_of_a_finished_shot_does_not_reopen_it() -> None:

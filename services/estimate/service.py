@@ -134,6 +134,14 @@ class EstimateService:
         move_s = None if rail_table is None else rail_move_time(rail_table)
         self.policy: TriggerPolicy = make_policy(runtime.config, rail_move_s=move_s)
         self.mode = runtime.config.estimate.mode
+        if self.mode == "hardware" and runtime.config.estimate.motion_model == "curve":
+            # Not refused: with tight enough sigmas (true labels) the curve does commit.
+            log.warning(
+                'estimate.motion_model "curve" in the hardware mode: %d predictions rarely pin '
+                "a curve, so most shots will be held as too uncertain (docs/perception.md); "
+                'the drag clock ("drag") or the deadline mode suits it',
+                runtime.config.behi.count,
+            )
         self._lock = threading.Lock()
         # Wakes the timer thread early (on the same lock); _wake_us is when it means to wake.
         self._wake = threading.Condition(self._lock)

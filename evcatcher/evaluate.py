@@ -81,6 +81,9 @@ class ShotOutcome:
     commit_s: float
     n: int
     reason: str
+    # The estimate's own stds at the commit (what the confidence mode and max_x_std_m read).
+    x_std_m: float = float("nan")
+    t_std_s: float = float("nan")
 
 
 @dataclass
@@ -93,6 +96,18 @@ class Metrics:
     collision_ms: FloatArray
     commit_ms: FloatArray
     outcomes: list[ShotOutcome] = field(default_factory=list)
+    # Each committed shot's impact x error over the estimate's x_std, and its impact time
+    # error over t_std: 68 % / 95 % within 1 / 2 for an estimate that knows its error.
+    impact_z: FloatArray = field(default_factory=lambda: np.zeros(0))
+    collision_z: FloatArray = field(default_factory=lambda: np.zeros(0))
+
+    def std_coverage(self) -> str:
+        """Shares of committed shots within 1 and 2 of the estimate's own std, x then time."""
+        if self.impact_z.size == 0:
+            return "-"
+        x1, x2 = np.mean(self.impact_z <= 1), np.mean(self.impact_z <= 2)
+        t1, t2 = np.mean(self.collision_z <= 1), np.mean(self.collision_z <= 2)
+        return f"{x1:.0%} / {x2:.0%}; {t1:.0%} / {t2:.0%}"
 
     @staticmethod
     def _fmt(values: FloatArray) -> str:
@@ -155,6 +170,8 @@ def run_policy(
                     decision.commit_time_s,
                     decision.n_predictions,
                     decision.reason,
+                    decision.x_std_m,
+                    decision.t_std_s,
                 )
             )
     return outcomes
@@ -175,6 +192,14 @@ def evaluate(
     t_impact = np.array([o.t_impact_s for o in outcomes])
     commit = np.array([o.commit_s for o in outcomes])
     done = np.isfinite(x_impact)
+    x_std = np.array([o.x_std_m for o in outcomes])[done]
+    t_std = np.array([o.t_std_s for o in outcomes])[done]
+    x_err = np.abs(x_impact[done] - samples.impact_x_m[done])
+    t_err = np.abs(t_impact[done] - samples.impact_t_s[done])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # An exact estimate is within any std, a wrong one claiming none within no multiple.
+        impact_z = np.where(x_err == 0, 0.0, np.where(x_std > 0, x_err / x_std, np.inf))
+        collision_z = np.where(t_err == 0, 0.0, np.where(t_std > 0, t_err / t_std, np.inf))
     return Metrics(
         ball_mm=np.abs(predictions.x_m[early] - samples.x_m[early]) * 1e3,
         ttc_ms=np.abs(predictions.ttc_s[early] - samples.ttc_s[early]) * 1e3,
@@ -182,4 +207,6 @@ def evaluate(
         collision_ms=np.abs(t_impact[done] - samples.impact_t_s[done]) * 1e3,
         commit_ms=commit[done] * 1e3,
         outcomes=outcomes,
+        impact_z=impact_z,
+        collision_z=collision_z,
     )

@@ -138,8 +138,8 @@ def eval_report(
         "",
         "## Trigger modes",
         "",
-        "| model | mode | impact location (mm) | collision time (ms) | commit after trigger (ms, median) | shots committed | impact error <= 100 mm | paper impact (mm) |",
-        "|---|---|---|---|---|---|---|---|",
+        "| model | mode | impact location (mm) | collision time (ms) | commit after trigger (ms, median) | shots committed | impact error <= 100 mm | within 1 / 2 of the estimate's std: x; time | paper impact (mm) |",
+        "|---|---|---|---|---|---|---|---|---|",
         *trigger_rows,
         "",
         "Plots: " + ", ".join(f"![]({image})" for image in images),
@@ -166,6 +166,7 @@ def _trigger_rows(
         within = f"{np.mean(metrics.impact_mm <= 100):.0%}" if metrics.impact_mm.size else "-"
         rows.append(
             f"| {name} | {mode} | {metrics.row()[2]} | {metrics.row()[3]} | {commit} | {committed} | {within} | "
+            + f"{metrics.std_coverage()} | "
             + (PAPER_TRIGGER.get(mode, "-") if paper_behi else "-")
             + " |"
         )

@@ -55,6 +55,31 @@ def test_biased_ttc_moves_the_impact_by_slope_times_bias() -> None:
     np.testing.assert_allclose(metrics.impact_mm, [10.0, 6.0, 2.0], atol=1e-6)
 
 
+def test_the_estimates_own_std_is_scored_against_its_error() -> None:
+    samples = _line_shots()
+    exact = Predictions(samples.x_m.copy(), np.full(len(samples), 0.001), samples.ttc_s.copy())
+    assert evaluate(load_config(), samples, exact).std_coverage() == "100% / 100%; 100% / 100%"
+    # Every TTC 20 ms late, all alike: the estimate claims an exact impact time (no spread)
+    # and is 20 ms off, so no shot is within any multiple of its time std, and the two
+    # fastest (10 and 6 mm off in x) are outside twice their x std.
+    late = Predictions(samples.x_m.copy(), np.full(len(samples), 0.001), samples.ttc_s + 0.02)
+    metrics = evaluate(load_config(), samples, late)
+    assert (metrics.collision_z > 1e6).all()  # a std of rounding, or none
+    assert metrics.std_coverage().endswith("; 0% / 0%")
+    assert list(metrics.impact_z > 2) == [True, True, False]
+    # TTCs scattered by 30 ms a frame, independently: the mean's std is about right.
+    many = _line_shots(n_shots=3, n=30)
+    hits = []
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        noisy = Predictions(
+            many.x_m.copy(), np.full(len(many), 0.001), many.ttc_s + rng.normal(0, 0.03, len(many))
+        )
+        hits.extend(evaluate(load_config(), many, noisy).collision_z <= 1)
+    assert 0.55 < np.mean(hits) < 0.8
+    assert evaluate(load_config(), samples, exact).impact_z.size == 3
+
+
 def test_label_predictions_give_the_line_its_own_floor_on_a_decelerating_ball() -> None:
     # x = v t - a t^2: the paper's line through the first 12 BEHIs overshoots the impact by
     # exactly what a least-squares line through those labels extrapolates; the labels on the

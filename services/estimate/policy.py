@@ -104,6 +104,8 @@ class PredictionLike(Protocol):
     def index(self) -> int: ...
     @property
     def presence(self) -> float: ...
+    @property
+    def sigma_ttc_s(self) -> float | None: ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -340,7 +342,7 @@ class ShotPolicy(ABC):
             pred.x_m,
             pred.sigma_m,
             pred.ttc_s,
-            getattr(pred, "sigma_ttc_s", None),
+            pred.sigma_ttc_s,
         )
         return self._outcome(self._after_prediction(pred, accepted=accepted))
 

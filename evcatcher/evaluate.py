@@ -194,8 +194,8 @@ def evaluate(
     done = np.isfinite(x_impact)
     x_std = np.array([o.x_std_m for o in outcomes])[done]
     t_std = np.array([o.t_std_s for o in outcomes])[done]
-    x_err = np.abs(x_impact[done] - samples.impact_x_m[done])
-    t_err = np.abs(t_impact[done] - samples.impact_t_s[done])
+    x_err = np.abs(x_impact[done] - samples.impact_x_m[done])  # m
+    t_err = np.abs(t_impact[done] - samples.impact_t_s[done])  # s
     with np.errstate(divide="ignore", invalid="ignore"):
         # An exact estimate is within any std, a wrong one claiming none within no multiple.
         impact_z = np.where(x_err == 0, 0.0, np.where(x_std > 0, x_err / x_std, np.inf))
@@ -203,8 +203,8 @@ def evaluate(
     return Metrics(
         ball_mm=np.abs(predictions.x_m[early] - samples.x_m[early]) * 1e3,
         ttc_ms=np.abs(predictions.ttc_s[early] - samples.ttc_s[early]) * 1e3,
-        impact_mm=np.abs(x_impact[done] - samples.impact_x_m[done]) * 1e3,
-        collision_ms=np.abs(t_impact[done] - samples.impact_t_s[done]) * 1e3,
+        impact_mm=x_err * 1e3,
+        collision_ms=t_err * 1e3,
         commit_ms=commit[done] * 1e3,
         outcomes=outcomes,
         impact_z=impact_z,

@@ -137,7 +137,6 @@ def _spans_time(fit: _Moments) -> bool:
 def _solve(
     *,
     n: int,
-    n_tau: int,
     t0_s: float,
     x0_m: float,
     tau0_s: float,
@@ -146,18 +145,18 @@ def _solve(
     spread: _Moments | None,
     s_tau_s: float,
     s_tau2_s2: float,
+    s_u: float,
+    s_uu: float,
     weighted: bool,
-    s_u: float | None = None,
-    s_uu: float | None = None,
 ) -> ImpactEstimate:
     """The estimate from moment sums of t - t0_s and x - x0_m.
 
     `fit` holds the fit weights w, `chi` the weights 1/sigma^2 of the chi-square, `spread`
     the weights w^2 sigma^2 of the sandwich (None when weighted: it equals `fit`).
     `s_tau_s`, `s_tau2_s2` are sum(u d) and sum(u d^2) of d = t + ttc - t0_s - tau0_s over the
-    n_tau predictions the impact time averages, where tau0_s is the first prediction's ttc
-    (an exact t + ttc then has an exact zero spread), with each prediction's weight u in the
-    impact time: s_u = sum(u), s_uu = sum(u^2) (None: every u is 1, s_u = s_uu = n_tau).
+    predictions the impact time averages, where tau0_s is the first prediction's ttc (an
+    exact t + ttc then has an exact zero spread), with each prediction's weight u in the
+    impact time: s_u = sum(u), s_uu = sum(u^2) (every u 1: the count of them, both).
     """
     if n < 2:
         raise EstimateError(f"an impact estimate needs at least 2 predictions, got {n}")
@@ -194,11 +193,10 @@ def _solve(
         scale = max(1.0, reduced_chi2)
 
     # The weighted mean of d and its std: the weighted spread over the effective count
-    # n_eff = s_u^2 / s_uu (n_tau with equal weights, where this is the plain sample std).
-    total_u = float(n_tau) if s_u is None else s_u
-    n_eff = float(n_tau) if s_u is None or s_uu is None or s_uu <= 0 else s_u * s_u / s_uu
-    d_mean_s = s_tau_s / total_u
-    spread_s2 = max(s_tau2_s2 / total_u - d_mean_s * d_mean_s, 0.0)
+    # n_eff = s_u^2 / s_uu (the count with equal weights, where this is the sample std).
+    n_eff = s_u * s_u / s_uu
+    d_mean_s = s_tau_s / s_u
+    spread_s2 = max(s_tau2_s2 / s_u - d_mean_s * d_mean_s, 0.0)
     tau_var_s2 = spread_s2 * n_eff / (n_eff - 1) if n_eff > 1 + 1e-9 else 0.0
     tau_mean_s = tau0_s + d_mean_s
     t_std_s = math.sqrt(tau_var_s2 / n_eff)
@@ -275,11 +273,10 @@ def estimate_impact(
     dx = x - x0_m
     first = -impact_window if impact_window > 0 else 0
     tau = (dt + (ttc - tau0_s))[first:]
-    u = None if ttc_weight is None else _as_vector("ttc_weight", ttc_weight)
-    if u is not None:
-        if u.shape[0] != n or not (u > 0).all():
-            raise EstimateError(f"ttc_weight must hold {n} positive weights, got {u.tolist()}")
-        u = u[first:]
+    u = np.ones(n) if ttc_weight is None else _as_vector("ttc_weight", ttc_weight)
+    if u.shape[0] != n or not (u > 0).all():
+        raise EstimateError(f"ttc_weight must hold {n} positive weights, got {u.tolist()}")
+    u = u[first:]
     chi = _Moments.of(inv_var, dt, dx)
     if weighted:
         fit, spread = chi, None
@@ -287,18 +284,17 @@ def estimate_impact(
         fit, spread = _Moments.of(np.ones(n), dt, dx), _Moments.of(sigma * sigma, dt, dx)
     return _solve(
         n=n,
-        n_tau=tau.shape[0],
         t0_s=t0_s,
         x0_m=x0_m,
         tau0_s=tau0_s,
         fit=fit,
         chi=chi,
         spread=spread,
-        s_tau_s=float(np.sum(tau if u is None else u * tau)),
-        s_tau2_s2=float(np.sum(tau * tau if u is None else u * tau * tau)),
+        s_tau_s=float(np.sum(u * tau)),
+        s_tau2_s2=float(np.sum(u * tau * tau)),
+        s_u=float(np.sum(u)),
+        s_uu=float(np.sum(u * u)),
         weighted=weighted,
-        s_u=None if u is None else float(np.sum(u)),
-        s_uu=None if u is None else float(np.sum(u * u)),
     )
 
 
@@ -421,16 +417,14 @@ class OnlineImpactEstimator:
         if self._impact_window:
             # At most K values: summed afresh, so no running sum drifts as values leave.
             recent = self._recent_tau
-            n_tau = len(recent)
             s_tau = sum(u * v for v, u in recent)
             s_tau2 = sum(u * v * v for v, u in recent)
             s_u, s_uu = sum(u for _, u in recent), sum(u * u for _, u in recent)
         else:
-            n_tau, s_tau, s_tau2 = self._n, self._s_tau_s, self._s_tau2_s2
+            s_tau, s_tau2 = self._s_tau_s, self._s_tau2_s2
             s_u, s_uu = self._s_u, self._s_uu
         return _solve(
             n=self._n,
-            n_tau=n_tau,
             t0_s=self._t0_s,
             x0_m=self._x0_m,
             tau0_s=self._tau0_s,
@@ -439,9 +433,9 @@ class OnlineImpactEstimator:
             spread=self._spread,
             s_tau_s=s_tau,
             s_tau2_s2=s_tau2,
-            weighted=self._weighted,
             s_u=s_u,
             s_uu=s_uu,
+            weighted=self._weighted,
         )
 
 
@@ -487,22 +481,21 @@ class RefittingEstimator:
     """`OnlineImpactEstimator`'s interface for the motion models that refit every accepted
     prediction when asked for an estimate (the drag clock, the curve): the online line keeps
     the accepted predictions' checks, counts and impact time; `_rows` keeps the predictions
-    (t_s, x_m, sigma_m, ttc_s) to refit. The warp keeps the order of the times, so their
-    spread, which makes the line ready, survives it.
+    (t_s, x_m, sigma_m, ttc_s and the TTC's weight in the impact time) to refit. The warp
+    keeps the order of the times, so their spread, which makes the line ready, survives it.
     """
 
     def __init__(self, *, weighted: bool, impact_window: int, ttc_weighted: bool = False) -> None:
         self._line = OnlineImpactEstimator(
             weighted=weighted, impact_window=impact_window, ttc_weighted=ttc_weighted
         )
-        self._rows: list[tuple[float, float, float, float]] = []
-        self._ttc_weights: list[float] = []
+        # (t_s, x_m, sigma_m, ttc_s, the TTC's weight in the impact time) per prediction.
+        self._rows: list[tuple[float, float, float, float, float]] = []
 
     def reset(self) -> None:
         """Forget every prediction (a new shot)."""
         self._line.reset()
         self._rows.clear()
-        self._ttc_weights.clear()
 
     @property
     def weighted(self) -> bool:
@@ -530,8 +523,7 @@ class RefittingEstimator:
         """Take one prediction (as `OnlineImpactEstimator.add`); False if it was rejected."""
         if not self._line.add(t_s, x_m, sigma_m, ttc_s, sigma_ttc_s):
             return False
-        self._rows.append((t_s, x_m, sigma_m, ttc_s))
-        self._ttc_weights.append(self._line.ttc_weight(sigma_ttc_s))
+        self._rows.append((t_s, x_m, sigma_m, ttc_s, self._line.ttc_weight(sigma_ttc_s)))
         return True
 
 
@@ -557,7 +549,7 @@ class DragImpactEstimator(RefittingEstimator):
     def estimate(self) -> ImpactEstimate:
         """The drag-aware estimate; EstimateError if not `ready`."""
         line = self._line.estimate()
-        t, x, sigma, ttc = (np.array(column) for column in zip(*self._rows, strict=True))
+        t, x, sigma, ttc, u = (np.array(column) for column in zip(*self._rows, strict=True))
         warped = self._warp.warp(t, line.t_impact_s)
         # ttc moved with the clock, so that mean(w + ttc') is still T.
         return estimate_impact(
@@ -567,5 +559,5 @@ class DragImpactEstimator(RefittingEstimator):
             t + ttc - warped,
             weighted=self.weighted,
             impact_window=self._line.impact_window,
-            ttc_weight=self._ttc_weights if self._line.ttc_weighted else None,
+            ttc_weight=u,
         )

@@ -18,9 +18,14 @@ the services' own code. The end-to-end path is three such hops (sensor -> infer 
 the subscriber), printed beside it. Targets (docs/services.md): <= 1 ms p50, <= 2 ms p99 end
 to end; each stage's overhead <= 3x a bare hop.
 
+`--one-process` runs the four services in one process on one zenoh session (the host's
+`one_process`, services/together.py), where the hops between them are deliveries inside the
+session; the command still crosses to this script's subscriber, and actuate's own p50 from
+the command to its handler is printed beside it.
+
 The run fails (exit 1) when fewer than 95 % of the shots reached a timed rail command.
 
-    .venv/bin/python bench/bench_pipeline.py [--shots 200] [--links peer|router] [--quick]
+    .venv/bin/python bench/bench_pipeline.py [--shots 200] [--links peer|router] [--one-process] [--quick]
 """
 
 from __future__ import annotations
@@ -63,15 +68,22 @@ safe_commands: list[str] = []
 
 
 def measure(
-    model: Path, *, shots: int, hop_messages: int, links: str, extra: Sequence[str] = ()
+    model: Path,
+    *,
+    shots: int,
+    hop_messages: int,
+    links: str,
+    one_process: bool = False,
+    extra: Sequence[str] = (),
 ) -> tuple[np.ndarray, dict[str, float], dict[float, np.ndarray]]:
-    """Latencies (ms) of the timed shots, infer's own p50s, and the bare hop's latencies (ms)
-    at each pace (s between messages)."""
+    """Latencies (ms) of the timed shots, the services' own p50s (infer's and actuate's), and
+    the bare hop's latencies (ms) at each pace (s between messages)."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     overrides = [
         f'hosts.local.network.listen=["{endpoint}"]',
         f'hosts.local.network.links="{links}"',
         'hosts.local.services=["sensor", "infer", "estimate", "actuate"]',
+        f"hosts.local.one_process={str(one_process).lower()}",
         f'infer.model_path="{model}"',
         f"behi.input_size_px={SIZE_PX}",
         "estimate.mode='hardware'",
@@ -83,7 +95,7 @@ def measure(
     keys = Keys(config.name)
     latencies: list[float] = []
     safe_commands.clear()
-    infer_ms: dict[str, float] = {}
+    own_ms: dict[str, float] = {}
     got = threading.Event()
     stages.clear()
 
@@ -104,13 +116,14 @@ def measure(
         got.set()
 
     def on_stats(sample: Any) -> None:
-        infer_ms.update(decode(sample.payload.to_bytes(), ServiceStats).latency_ms_p50)
+        own_ms.update(decode(sample.payload.to_bytes(), ServiceStats).latency_ms_p50)
 
     with Host(config, host="local", config_args=[f"--set={o}" for o in overrides]) as host:
         assert host.router is not None
         subscribers = [
             host.router.declare_subscriber(keys.rail_command, on_command),
             host.router.declare_subscriber(keys.stats_of("infer"), on_stats),
+            host.router.declare_subscriber(keys.stats_of("actuate"), on_stats),
         ]
         fire = host.router.declare_publisher(keys.fire)
         hop = {
@@ -124,9 +137,10 @@ def measure(
                 print(f"shot {shot}: no command", file=sys.stderr)
             # The sensor plays one shot at a time; its next shot starts after this one's events.
             time.sleep(0.3)
+        time.sleep(1.2)  # the services' last stats, once a second
         for subscriber in subscribers:
             subscriber.undeclare()
-    return np.array(latencies[5:]), infer_ms, hop  # the first shots warm the routes up
+    return np.array(latencies[5:]), own_ms, hop  # the first shots warm the routes up
 
 
 def main() -> None:
@@ -143,6 +157,11 @@ def main() -> None:
         "or through the router (a secured host's)",
     )
     parser.add_argument(
+        "--one-process",
+        action="store_true",
+        help="sensor, infer, estimate and actuate in one process (hosts.<host>.one_process)",
+    )
+    parser.add_argument(
         "--set",
         action="append",
         default=[],
@@ -153,11 +172,12 @@ def main() -> None:
     shots = QUICK_SHOTS if args.quick else args.shots
     with tempfile.TemporaryDirectory() as folder:
         model = smoke_model(Path(folder), size_px=SIZE_PX, behis_per_shot=16)
-        latency, infer_ms, hop = measure(
+        latency, own_ms, hop = measure(
             model,
             shots=shots,
             hop_messages=50 if args.quick else HOP_MESSAGES,
             links=args.links,
+            one_process=args.one_process,
             extra=args.set,
         )
     require(
@@ -167,8 +187,10 @@ def main() -> None:
     )
     hop_p50, hop_p99 = percentiles(hop[STREAM_PACE_S])
     busy_p50, busy_p99 = percentiles(hop[BUSY_PACE_S])
+    layout = "in one process" if args.one_process else "one process each"
     print(
-        f"services linked {'peer to peer' if args.links == 'peer' else 'through the router'}; "
+        f"services {layout}, linked "
+        f"{'peer to peer' if args.links == 'peer' else 'through the router'}; "
         f"a bare zenoh hop between two processes linked so, {hop[STREAM_PACE_S].size} messages "
         f"one every {STREAM_PACE_S * 1e3:.0f} ms (the BEHI stream's pace): "
         f"p50 {hop_p50:.3f} ms, p99 {hop_p99:.3f} ms; one every {BUSY_PACE_S * 1e3:.0f} ms: "
@@ -190,7 +212,9 @@ def main() -> None:
             f"{p50 / busy_p50:.1f}x at {BUSY_PACE_S * 1e3:.0f} ms"
         )
     print(
-        f"of which queue + inference of the tiny model (p50 per BEHI): {infer_ms.get('queue+infer', float('nan')):.3f} ms"
+        "of which queue + inference of the tiny model (p50 per BEHI): "
+        f"{own_ms.get('queue+infer', float('nan')):.3f} ms; "
+        f"command -> actuate's handler (its own p50): {own_ms.get('command->actuate', float('nan')):.3f} ms"
     )
 
 

@@ -2,7 +2,9 @@
 
 `evcatcher up` and `evcatcher demo` both use this: one router session in this process
 (listening on the host's endpoints, connecting to other hosts'), one child process per
-service placed on the host, start-up confirmed by the services' liveliness tokens (never by
+service placed on the host (or, with the host's `one_process`, one for its sensor, infer,
+estimate and actuate together, services/together.py: a process is named by its services,
+`actuate+estimate+infer+sensor`, in `processes`, `restarts` and its log), start-up confirmed by the services' liveliness tokens (never by
 sleeping), shutdown by SIGTERM with a SIGKILL fallback. With `supervise=True` a service that
 dies after start-up is started again, after a back-off that doubles while it keeps dying
 (`RESTART_BACKOFF_S`), each restart logged.
@@ -50,6 +52,9 @@ SERVICE_MODULES = {
     "actuate": "services.actuate.service",
     "viz": "services.viz.service",
 }
+# The module a process of several services runs, and its name in its errors.
+TOGETHER_MODULE = "services.together"
+TOGETHER_PROGRAM = "together"
 
 
 # Supervision: the first restart waits this long, each further one twice as long, at most
@@ -107,6 +112,13 @@ class Host:
         self.keys = Keys(config.name)
         placed = config.hosts[host].services
         self.services = list(placed if services is None else [s for s in services if s in placed])
+        # Each process by its name: the services it runs.
+        self.units: dict[str, tuple[str, ...]] = {}
+        for members in config.hosts[host].processes:
+            kept = tuple(service for service in members if service in self.services)
+            if kept:
+                self.units["+".join(kept)] = kept
+        self._unit_of = {service: unit for unit, kept in self.units.items() for service in kept}
         self._config_args = list(config_args)
         self._extra_args = extra_args or {}
         self._log_dir = log_dir
@@ -151,8 +163,8 @@ class Host:
         )
         self._refuse_strangers()
         self._stats_sub = self.router.declare_subscriber(self.keys.stats, self._on_stats)
-        for service in self.services:
-            self._spawn(service, append=False)
+        for unit in self.units:
+            self._spawn(unit, append=False)
         self.wait_until_up()
         if self._supervise:
             self._supervisor = threading.Thread(
@@ -209,24 +221,28 @@ class Host:
             + " (their messages mix with this host's; stop them)"
         )
 
-    def _spawn(self, service: str, *, append: bool) -> None:
-        """Start one service process; a restarted one appends to its log."""
+    def _spawn(self, unit: str, *, append: bool) -> None:
+        """Start one process (a service, or several together); a restarted one appends to its
+        log."""
+        members = self.units[unit]
+        module = [SERVICE_MODULES[unit]] if len(members) == 1 else [TOGETHER_MODULE]
         command = [
             sys.executable,
             "-m",
-            SERVICE_MODULES[service],
+            *module,
+            *([] if len(members) == 1 else ["--services", ",".join(members)]),
             "--host",
             self.host,
             "--launcher-pid",
             str(os.getpid()),
             *self._config_args,
-            *self._extra_args.get(service, []),
+            *(arg for service in members for arg in self._extra_args.get(service, [])),
         ]
         output: int | object = subprocess.PIPE
         if self._log_dir is not None:
             self._log_dir.mkdir(parents=True, exist_ok=True)
             mode = "ab" if append else "wb"
-            output = (self._log_dir / f"{service}.log").open(mode)
+            output = (self._log_dir / f"{unit}.log").open(mode)
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         # Its own process group: a Ctrl-C at the terminal reaches the launcher, which stops
         # the services in order, not services half-way through their start-up. The kernel's
@@ -239,27 +255,30 @@ class Host:
             env=env,
             process_group=0,
         )
-        self.processes[service] = process
-        self._spawned_s[service] = time.monotonic()
+        self.processes[unit] = process
+        self._spawned_s[unit] = time.monotonic()
         if process.stdout is not None:
-            tail = self._tails[service] = deque(maxlen=_TAIL_LINES)
+            tail = self._tails[unit] = deque(maxlen=_TAIL_LINES)
             threading.Thread(
-                target=_drain, args=(process.stdout, tail), name=f"output-{service}", daemon=True
+                target=_drain, args=(process.stdout, tail), name=f"output-{unit}", daemon=True
             ).start()
 
-    def reason(self, service: str) -> str | None:
-        """The one-line reason a service that exited gave, from its log or its output."""
+    def reason(self, unit: str) -> str | None:
+        """The one-line reason a process that exited gave, from its log or its output
+        (`unit`: its name, a service's or several's, or a service it runs)."""
+        unit = self._unit_of.get(unit, unit)
         if self._log_dir is not None:
             try:
-                with (self._log_dir / f"{service}.log").open("rb") as stream:
+                with (self._log_dir / f"{unit}.log").open("rb") as stream:
                     stream.seek(0, os.SEEK_END)
                     stream.seek(max(0, stream.tell() - 16384))
                     lines = stream.read().decode(errors="replace").splitlines()
             except OSError:
                 return None
         else:
-            lines = list(self._tails.get(service, ()))
-        return failure_reason(service, lines)
+            lines = list(self._tails.get(unit, ()))
+        program = unit if len(self.units.get(unit, ())) <= 1 else TOGETHER_PROGRAM
+        return failure_reason(program, lines)
 
     def _why(self, services: Sequence[str]) -> str:
         """`: infer: model file not found ... (see LOG)`, each service's reason where known."""
@@ -341,10 +360,13 @@ class Host:
             f"{', '.join(missing)} did not come up within {self._startup_timeout_s:.0f} s{self._log_hint(missing)}"
         )
 
-    def _log_hint(self, services: Sequence[str]) -> str:
+    def _log_hint(self, names: Sequence[str]) -> str:
+        """` (see LOG, ...)`: the logs of the processes named, or of those running the
+        services named."""
         if self._log_dir is None:
             return ""
-        return " (see " + ", ".join(str(self._log_dir / f"{s}.log") for s in services) + ")"
+        units = dict.fromkeys(self._unit_of.get(name, name) for name in names)
+        return " (see " + ", ".join(str(self._log_dir / f"{u}.log") for u in units) + ")"
 
     def stop(self, timeout_s: float = 10.0) -> None:
         self._stopping.set()

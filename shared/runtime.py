@@ -15,7 +15,8 @@ import signal
 import threading
 import time
 from collections import Counter, deque
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from types import FrameType
 from typing import Any, Generic, TypeVar
 
@@ -57,7 +58,17 @@ class Publisher(Generic[M]):
 class ServiceRuntime:
     """One service process's session, liveliness token, counters and stop flag."""
 
-    def __init__(self, config: RigConfig, *, service: str, host: str) -> None:
+    def __init__(
+        self,
+        config: RigConfig,
+        *,
+        service: str,
+        host: str,
+        session: zenoh.Session | None = None,
+        stop_event: threading.Event | None = None,
+    ) -> None:
+        """`session` and `stop_event` given: the service shares them with others in its process
+        (services/together.py), which closes the session once they have all stopped."""
         if host not in config.hosts:
             raise ValueError(
                 f"host {host!r} is not in the configuration (hosts: {sorted(config.hosts)})"
@@ -66,10 +77,11 @@ class ServiceRuntime:
         self.service = service
         self.host = host
         self.keys = Keys(config.name)
-        self.session = open_session(
+        self._owns_session = session is None
+        self.session = session or open_session(
             service_config(config.hosts[host].network, identity=service, host=host), what=service
         )
-        self.stop_event = threading.Event()
+        self.stop_event = stop_event or threading.Event()
         self._lock = threading.Lock()
         self._counters: dict[str, Counter[str]] = {
             "received": Counter(),
@@ -139,7 +151,9 @@ class ServiceRuntime:
 
     # -- lifetime -----------------------------------------------------------------------
     def announce(self) -> None:
-        """Declare the liveliness token: the service is ready."""
+        """Declare the liveliness token: the service is ready (once; again: nothing)."""
+        if self._token is not None:
+            return
         self._token = self.session.liveliness().declare_token(
             self.keys.alive_of(self.service, self.host)
         )
@@ -167,23 +181,7 @@ class ServiceRuntime:
 
     def serve(self, *, tick: Callable[[], None] | None = None, tick_s: float = 0.005) -> None:
         """Announce, then run until SIGINT/SIGTERM, calling `tick` every tick_s seconds."""
-
-        def on_signal(signum: int, frame: FrameType | None) -> None:
-            self.stop_event.set()
-
-        signal.signal(signal.SIGINT, on_signal)
-        signal.signal(signal.SIGTERM, on_signal)
-        self.announce()
-        next_stats = time.monotonic() + 1.0
-        while not self.stop_event.wait(tick_s):
-            if tick is not None:
-                tick()
-            if time.monotonic() >= next_stats:
-                next_stats += 1.0
-                self.publish_stats()
-                if self._launcher_gone():
-                    break
-        self.close()
+        serve_all([Serving(self, tick=tick, tick_s=tick_s)])
 
     def _launcher_gone(self) -> bool:
         """Whether the launcher that started this service died (the process was handed to
@@ -199,5 +197,79 @@ class ServiceRuntime:
             self._token.undeclare()
             self._token = None
         self._keep.clear()
-        self.session.close()
+        if self._owns_session:
+            self.session.close()
         log.info("%s on %s stopped", self.service, self.host)
+
+
+# What ends a serving process (the launcher sends SIGTERM, a terminal SIGINT).
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+@dataclass(frozen=True)
+class Serving:
+    """A service built on its runtime: what `serve_all` runs for it, and how it ends."""
+
+    runtime: ServiceRuntime
+    # Called every tick_s seconds while serving (None: nothing to do on a clock).
+    tick: Callable[[], None] | None = None
+    tick_s: float = 0.25
+    # Called once the runtime has closed: joins the service's threads, releases its devices,
+    # and raises what made the service stop, if anything did.
+    close: Callable[[], None] | None = None
+
+
+def serve_all(servings: Sequence[Serving]) -> None:
+    """Announce each service, then run until SIGINT/SIGTERM or until a service sets its stop
+    event: each one's tick every its tick_s, each one's stats once a second; then close every
+    runtime, the last started first. The services of one process share one stop event."""
+    stop = servings[0].runtime.stop_event
+    if any(serving.runtime.stop_event is not stop for serving in servings):
+        raise ValueError("the services of one process must share one stop event")
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    handlers = {signum: signal.signal(signum, on_signal) for signum in _STOP_SIGNALS}
+    try:
+        for serving in servings:
+            serving.runtime.announce()
+        start = time.monotonic()
+        due = [start + serving.tick_s for serving in servings]
+        next_stats = start + 1.0
+        while not stop.wait(min(serving.tick_s for serving in servings)):
+            now = time.monotonic()
+            for i, serving in enumerate(servings):
+                if serving.tick is not None and now >= due[i]:
+                    due[i] = now + serving.tick_s
+                    serving.tick()
+            if now >= next_stats:
+                next_stats += 1.0
+                for serving in servings:
+                    serving.runtime.publish_stats()
+                if servings[0].runtime._launcher_gone():
+                    break
+        for serving in reversed(servings):
+            serving.runtime.close()
+    finally:
+        for signum, handler in handlers.items():
+            signal.signal(signum, handler)
+
+
+def run_servings(servings: Sequence[Serving]) -> None:
+    """`serve_all`, then the stop event set and each service's own close, the last started
+    first (every one, even when an earlier one raises: the first error is raised after)."""
+    error: BaseException | None = None
+    try:
+        serve_all(servings)
+    finally:
+        servings[0].runtime.stop_event.set()  # every thread of the services ends now
+        for serving in reversed(servings):
+            if serving.close is None:
+                continue
+            try:
+                serving.close()
+            except BaseException as raised:  # re-raised below, after the others closed
+                error = error or raised
+    if error is not None:
+        raise error

@@ -253,3 +253,26 @@ def test_the_trigger_modes_are_listed_once_and_say_how_many_behis_a_shot_gets() 
         "confidence": 60,
         "deadline": 60,
     }
+
+
+def test_one_process_groups_the_decision_path_and_leaves_viz_alone() -> None:
+    each = load_config().hosts["local"]
+    assert each.processes == (("sensor",), ("infer",), ("estimate",), ("actuate",), ("viz",))
+    one = load_config(overrides=["hosts.local.one_process=true"]).hosts["local"]
+    # In start order: each after those it waits for (estimate asks actuate for its table).
+    assert one.processes == (("actuate", "estimate", "infer", "sensor"), ("viz",))
+    split = load_config(
+        overrides=["hosts.local.one_process=true", 'hosts.local.services=["viz", "estimate"]']
+    ).hosts["local"]
+    assert split.processes == (("estimate",), ("viz",))
+
+
+def test_one_process_is_refused_on_a_secured_host() -> None:
+    secured = [
+        "hosts.local.one_process=true",
+        'hosts.local.network.listen=["tls/127.0.0.1:7447"]',
+        'hosts.local.network.tls={ca_certificate_file="ca.pem", certificates_dir="pki"}',
+    ]
+    with pytest.raises(ConfigError, match=r"one_process .* one login"):
+        load_config(overrides=secured)
+    load_config(overrides=secured[1:])  # the same host, one process per service

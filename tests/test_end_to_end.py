@@ -71,3 +71,43 @@ def test_demo_catches_seeded_shots_and_records_them(tmp_path: Path) -> None:
     assert all(float(ms) > 0 for ms in stages.values()), stages
     paths = {str(chunk.entity_path) for chunk in RrdReader(recording).stream()}
     assert paths >= ENTITIES, f"missing {sorted(ENTITIES - paths)}"
+
+
+def _demo(tmp_path: Path, *overrides: str) -> str:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "evcatcher.cli",
+            "demo",
+            "--shots",
+            "3",
+            "--seed",
+            "1",
+            "--logs",
+            str(tmp_path),
+            "--set",
+            f'hosts.local.network.listen=["{endpoint}"]',
+            *(arg for override in overrides for arg in ("--set", override)),
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+        check=False,
+    )
+    assert result.returncode == 0, result.stderr[-2000:]
+    return result.stdout
+
+
+def test_one_process_catches_the_same_shots_with_the_same_estimates(tmp_path: Path) -> None:
+    """The host's `one_process` changes where the services run, not what they decide."""
+    apart = _demo(tmp_path / "apart")
+    together = _demo(tmp_path / "together", "hosts.local.one_process=true")
+    rows = re.compile(r"^\s+(\d+)\s+[\d.]+\s+-?\d+mm\s+(-?\d+)mm", re.MULTILINE)
+    assert len(rows.findall(apart)) == 3, apart
+    assert rows.findall(together) == rows.findall(apart), (apart, together)
+    assert "caught 3/3" in together, together
+    assert (tmp_path / "together" / "actuate+estimate+infer+sensor.log").exists()
+    assert not (tmp_path / "together" / "infer.log").exists()

@@ -333,6 +333,70 @@ def test_config_error_of_a_deployment_file(
     assert "placed on both" in capsys.readouterr().err
 
 
+def test_one_process_runs_the_services_together_on_one_session(tmp_path: Path) -> None:
+    """`one_process`: estimate and actuate in one process, each still its own service on the
+    wire (its token and stats), and a shot's command goes from one to the other."""
+    port = free_port()
+    overrides = local_overrides(
+        port,
+        ["estimate", "actuate"],
+        **{"estimate.mode": '"hardware"', "hosts.local.one_process": "true"},
+    )
+    with running(overrides, tmp_path=tmp_path) as host:
+        assert host.router is not None
+        assert set(host.processes) == {"actuate+estimate"}
+        keys = Keys("sim")
+        assert wait_for_liveliness(
+            host.router,
+            keys.alive,
+            {keys.alive_of("estimate", "local"), keys.alive_of("actuate", "local")},
+            timeout_s=5.0,
+        ) >= {keys.alive_of("estimate", "local"), keys.alive_of("actuate", "local")}
+        stats = Collector(host.router, keys.stats, ServiceStats)
+        commands = Collector(host.router, keys.rail_command, RailCommand)
+        states = Collector(host.router, keys.rail_state, RailState)
+        start_pub = host.router.declare_publisher(keys.shot_start)
+        pred_pub = host.router.declare_publisher(keys.prediction)
+        trigger_us = now_ns() // 1000
+        start_pub.put(
+            encode(ShotStart(shot_id=7, trigger_us=trigger_us, source="sim", wall_ns=now_ns()))
+        )
+        for prediction in _predictions(trigger_us, n=12, ttc0_s=0.41, sigma_m=0.01):
+            time.sleep(0.01)
+            pred_pub.put(encode(prediction))
+        assert commands.wait(bool, 2.0), "no command"
+        assert commands.items[0].target_x_m == pytest.approx(0.205, abs=1e-6)
+        # The actuator in the same process took it: the carriage moves.
+        assert states.wait(lambda items: any(state.moving for state in items), 2.0)
+
+        def both(items: list[ServiceStats]) -> bool:
+            return {"estimate", "actuate"} <= {item.service for item in items}
+
+        assert stats.wait(both, 3.0)
+        pids = {item.service: item.pid for item in stats.items}
+        assert pids["estimate"] == pids["actuate"] == host.processes["actuate+estimate"].pid
+        actuate = [item for item in stats.items if item.service == "actuate"][-1]
+        assert actuate.received.get(keys.rail_command) == 1
+    assert (tmp_path / "logs-local" / "actuate+estimate.log").exists()
+
+
+def test_a_process_of_several_services_that_dies_at_start_up_is_named(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    overrides = local_overrides(
+        free_port(),
+        ["infer", "estimate"],
+        **{"infer.model_path": '"README.md"', "hosts.local.one_process": "true"},
+    )
+    config = tmp_path / "rig.toml"
+    config.write_text("")
+    args = ["up", str(config), "--host", "local", "--logs", str(tmp_path / "logs")]
+    assert cli_main(args + [f"--set={o}" for o in overrides]) == 2
+    err = capsys.readouterr().err
+    assert "estimate+infer exited during start-up: estimate+infer: README.md is not" in err, err
+    assert "logs/estimate+infer.log" in err
+
+
 def test_rig_config_defaults_are_loopback() -> None:
     config = RigConfig()
     for host in config.hosts.values():

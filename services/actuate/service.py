@@ -27,6 +27,7 @@ import time
 from typing import Any
 
 import numpy as np
+import zenoh
 
 from services.actuate.rails.base import Rail, RailBusyError
 from services.actuate.rails.registry import make_rail
@@ -43,7 +44,7 @@ from shared.messages import (
     ShotTruth,
 )
 from shared.reach import RailReach
-from shared.runtime import ServiceRuntime
+from shared.runtime import ServiceRuntime, Serving, run_servings
 from shared.session import now_ns
 from shared.wire import encode
 
@@ -391,17 +392,28 @@ class ActuateService:
         self._publish_state(now_s)
 
 
+def serving(
+    config: RigConfig,
+    host: str,
+    *,
+    session: zenoh.Session | None = None,
+    stop_event: threading.Event | None = None,
+) -> Serving:
+    """The actuate service with its rail open, ready to serve (`session`, `stop_event`:
+    shared with the other services of its process, services/together.py)."""
+    runtime = ServiceRuntime(
+        config, service="actuate", host=host, session=session, stop_event=stop_event
+    )
+    service = ActuateService(runtime)
+    return Serving(runtime, tick=service.tick, tick_s=0.005, close=service.close)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the actuate process (`evcatcher-actuate` / `evcatcher up`)."""
     args: argparse.Namespace
     config: RigConfig
     args, config = service_arguments("actuate", argv)
-    runtime = ServiceRuntime(config, service="actuate", host=args.host)
-    service = ActuateService(runtime)
-    try:
-        runtime.serve(tick=service.tick, tick_s=0.005)
-    finally:
-        service.close()
+    run_servings([serving(config, args.host)])
     return 0
 
 

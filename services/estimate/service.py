@@ -34,6 +34,7 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+import zenoh
 
 from services.estimate.policy import (
     RAIL_DEADLINE_MODES,
@@ -47,10 +48,11 @@ from services.estimate.policy import (
 )
 from shared import topology
 from shared.cli import service_arguments
+from shared.config import RigConfig
 from shared.errors import EvcatcherError
 from shared.messages import Estimate, Heartbeat, RailCommand, RailTable, ShotStart, Stamps
 from shared.messages import Prediction as PredictionMessage
-from shared.runtime import ServiceRuntime
+from shared.runtime import ServiceRuntime, Serving, run_servings
 from shared.session import now_ns, wait_for_liveliness
 from shared.wire import WireError, decode
 
@@ -337,17 +339,32 @@ class EstimateService:
         return thread
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of the estimate process."""
-
-    args, config = service_arguments("estimate", argv)
-    runtime = ServiceRuntime(config, service="estimate", host=args.host)
+def serving(
+    config: RigConfig,
+    host: str,
+    *,
+    session: zenoh.Session | None = None,
+    stop_event: threading.Event | None = None,
+) -> Serving:
+    """The estimate service built, subscribed and its timers running, ready to serve
+    (`session`, `stop_event`: shared with the other services of its process,
+    services/together.py; the rail table of a deadline mode is asked of actuate first)."""
+    runtime = ServiceRuntime(
+        config, service="estimate", host=host, session=session, stop_event=stop_event
+    )
     table = None
     if config.estimate.mode in RAIL_DEADLINE_MODES:
         table = fetch_rail_table(runtime, timeout_s=30.0)
     service = EstimateService(runtime, rail_table=table)
     service.start_timers()
-    runtime.serve(tick_s=0.25)
+    return Serving(runtime, tick_s=0.25)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the estimate process."""
+
+    args, config = service_arguments("estimate", argv)
+    run_servings([serving(config, args.host)])
     return 0
 
 

@@ -14,15 +14,16 @@ import queue
 import threading
 
 import numpy as np
+import zenoh
 from pydantic import ValidationError
 
 from services.infer.runtime import Predictor, predictor_from_settings
 from shared import topology
 from shared.cli import service_arguments
-from shared.config import BehiSettings
+from shared.config import BehiSettings, RigConfig
 from shared.errors import EvcatcherError
 from shared.messages import Behi, Prediction
-from shared.runtime import ServiceRuntime
+from shared.runtime import ServiceRuntime, Serving, run_servings
 from shared.sampleset import BEHI_REPRESENTATIONS
 from shared.session import now_ns
 
@@ -184,14 +185,28 @@ class InferService:
             self.runtime.record_latency("queue+infer", (done_ns - received_ns) / 1e6)
 
 
+def serving(
+    config: RigConfig,
+    host: str,
+    *,
+    session: zenoh.Session | None = None,
+    stop_event: threading.Event | None = None,
+) -> Serving:
+    """The infer service built and subscribed, ready to serve (`session`, `stop_event`: shared
+    with the other services of its process, services/together.py)."""
+    predictor = predictor_from_settings(config.infer)
+    runtime = ServiceRuntime(
+        config, service="infer", host=host, session=session, stop_event=stop_event
+    )
+    InferService(runtime, predictor)
+    return Serving(runtime, tick_s=0.25)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the infer process."""
 
     args, config = service_arguments("infer", argv)
-    predictor = predictor_from_settings(config.infer)
-    runtime = ServiceRuntime(config, service="infer", host=args.host)
-    InferService(runtime, predictor)
-    runtime.serve(tick_s=0.25)
+    run_servings([serving(config, args.host)])
     return 0
 
 

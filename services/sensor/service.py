@@ -23,6 +23,7 @@ import time
 from collections import deque
 
 import numpy as np
+import zenoh
 
 from services.sensor.events import Events
 from services.sensor.pipeline import BehiFrame, BehiPipeline
@@ -35,7 +36,7 @@ from shared import topology
 from shared.cli import service_arguments
 from shared.config import ReplaySettings, RigConfig, behis_per_shot, settings_as
 from shared.messages import FireShot, ShotStart, ShotTruth, Stamps
-from shared.runtime import ServiceRuntime
+from shared.runtime import ServiceRuntime, Serving, run_servings
 from shared.session import now_ns, wait_for_liveliness
 
 log = logging.getLogger("evcatcher.sensor")
@@ -202,20 +203,38 @@ class SensorService:
         self.source.close()
 
 
-def main(argv: list[str] | None = None) -> int:
-    """Entry point of the sensor process."""
-
-    args, config = service_arguments("sensor", argv)
+def serving(
+    config: RigConfig,
+    host: str,
+    *,
+    session: zenoh.Session | None = None,
+    stop_event: threading.Event | None = None,
+) -> Serving:
+    """The sensor service with its source and trigger open and its loop running, ready to
+    serve (`session`, `stop_event`: shared with the other services of its process,
+    services/together.py). Its close raises what stopped the loop, if anything did."""
     # The source and trigger first: no camera, a missing or truncated recording is refused
     # before the process joins the rig.
     source = open_source(config, play_us=play_span_us(config))
     trigger = open_trigger(config, source)
-    runtime = ServiceRuntime(config, service="sensor", host=args.host)
+    runtime = ServiceRuntime(
+        config, service="sensor", host=host, session=session, stop_event=stop_event
+    )
     service = SensorService(runtime, source=source, trigger=trigger)
-    runtime.serve(tick_s=0.05)
-    service.close()
-    if service.error is not None:
-        raise service.error
+
+    def close() -> None:
+        service.close()
+        if service.error is not None:
+            raise service.error
+
+    return Serving(runtime, tick_s=0.05, close=close)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the sensor process."""
+
+    args, config = service_arguments("sensor", argv)
+    run_servings([serving(config, args.host)])
     return 0
 
 

@@ -21,6 +21,7 @@ from shared.config.camera import CameraSettings
 from shared.config.estimate import TRIGGER_MODES, EstimateSettings, TriggerMode, behis_per_shot
 from shared.config.infer import InferSettings, ModelSettings, TrainSettings
 from shared.config.network import (
+    ONE_PROCESS_SERVICES,
     SERVICE_NAMES,
     AuthSettings,
     DashboardSettings,
@@ -65,6 +66,7 @@ from shared.config.sim import (
 )
 
 __all__ = [
+    "ONE_PROCESS_SERVICES",
     "RAIL_DRIVER_SETTINGS",
     "SERVICE_NAMES",
     "SOURCE_SETTINGS",

@@ -13,6 +13,10 @@ from shared.config.base import Settings
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic)/(\[[0-9A-Fa-f:]+\]|[A-Za-z0-9.-]+):(\d{1,5})$")
 ServiceName = Literal["sensor", "infer", "estimate", "actuate", "viz"]
 SERVICE_NAMES: tuple[ServiceName, ...] = ("sensor", "infer", "estimate", "actuate", "viz")
+# The services a host's `one_process` runs in one process, in the order they start there
+# (each after those it waits for). viz stays apart: its drawing would hold the interpreter
+# that the decision path runs in.
+ONE_PROCESS_SERVICES: tuple[ServiceName, ...] = ("actuate", "estimate", "infer", "sensor")
 
 
 def _check_endpoint(endpoint: str) -> str:
@@ -182,3 +186,29 @@ class HostSettings(Settings):
 
     services: tuple[ServiceName, ...] = SERVICE_NAMES
     network: NetworkSettings = NetworkSettings()
+    # True: this host's sensor, infer, estimate and actuate run in one process on one zenoh
+    # session (services/together.py), so a message between them is delivered inside the
+    # session instead of crossing between processes (docs/services.md measures both). They
+    # still talk only through their zenoh keys, and every other process and host sees each
+    # message. The cost: one crash ends all four (the launcher restarts them together).
+    # False: one process per service.
+    one_process: bool = False
+
+    @property
+    def processes(self) -> tuple[tuple[ServiceName, ...], ...]:
+        """The services of each process the host runs (in start order within one)."""
+        if not self.one_process:
+            return tuple((service,) for service in self.services)
+        together = tuple(s for s in ONE_PROCESS_SERVICES if s in self.services)
+        alone = tuple((s,) for s in self.services if s not in together)
+        return ((together,) if together else ()) + alone
+
+    @model_validator(mode="after")
+    def _one_session(self) -> HostSettings:
+        if self.one_process and self.network.guarded:
+            raise ValueError(
+                "one_process puts the services on one zenoh session with one login, and a "
+                "secured host's router tells them apart by their logins (docs/security.md): "
+                "a secured host runs one process per service"
+            )
+        return self

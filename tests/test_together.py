@@ -1,0 +1,99 @@
+"""Several services in one process (services/together.py) and the serving they share."""
+
+from __future__ import annotations
+
+import argparse
+import threading
+
+import pytest
+
+from services.together import main as together_main
+from services.together import service_list
+from shared.errors import EvcatcherError
+from shared.runtime import ServiceRuntime, Serving, run_servings
+
+
+def test_services_are_taken_in_their_start_order() -> None:
+    assert service_list("sensor, infer,estimate") == ["estimate", "infer", "sensor"]
+    for bad, named in [
+        ("viz", "viz is not one"),
+        ("infer,infer", "at most once"),
+        (" , ", "name each"),
+    ]:
+        with pytest.raises(argparse.ArgumentTypeError, match=named):
+            service_list(bad)
+
+
+def test_an_unknown_host_is_an_error_before_any_session() -> None:
+    with pytest.raises(EvcatcherError, match="host 'nowhere' is not in the configuration"):
+        together_main(["--services", "estimate", "--host", "nowhere"])
+
+
+class _Runtime:
+    """What serve_all and run_servings use of a ServiceRuntime."""
+
+    def __init__(self, stop: threading.Event, log: list[str], name: str) -> None:
+        self.stop_event = stop
+        self._log = log
+        self._name = name
+
+    def announce(self) -> None:
+        self._log.append(f"announce {self._name}")
+
+    def publish_stats(self) -> None:
+        pass
+
+    def _launcher_gone(self) -> bool:
+        return False
+
+    def close(self) -> None:
+        self._log.append(f"close runtime {self._name}")
+
+
+def _serving(stop: threading.Event, log: list[str], name: str, *, fails: bool = False) -> Serving:
+    def close() -> None:
+        log.append(f"close {name}")
+        if fails:
+            raise RuntimeError(f"{name} failed")
+
+    ticks = 0
+
+    def tick() -> None:
+        nonlocal ticks
+        ticks += 1
+        if name == "a" and ticks == 3:
+            stop.set()  # a service that stops the process (its source ended, a camera lost)
+
+    runtime: ServiceRuntime = _Runtime(stop, log, name)  # type: ignore[assignment]
+    return Serving(runtime, tick=tick, tick_s=0.01, close=close)
+
+
+def test_serving_together_stops_all_when_one_stops_and_closes_every_one() -> None:
+    stop = threading.Event()
+    log: list[str] = []
+    servings = [
+        _serving(stop, log, "a"),
+        _serving(stop, log, "b", fails=True),
+        _serving(stop, log, "c"),
+    ]
+    with pytest.raises(RuntimeError, match="b failed"):
+        run_servings(servings)
+    assert log == [
+        "announce a",
+        "announce b",
+        "announce c",
+        "close runtime c",
+        "close runtime b",
+        "close runtime a",
+        # Every service's close runs, the last started first, though b's raised.
+        "close c",
+        "close b",
+        "close a",
+    ]
+
+
+def test_the_services_of_one_process_share_one_stop_event() -> None:
+    log: list[str] = []
+    servings = [_serving(threading.Event(), log, "a"), _serving(threading.Event(), log, "b")]
+    with pytest.raises(ValueError, match="share one stop event"):
+        run_servings(servings)

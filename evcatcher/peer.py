@@ -4,10 +4,6 @@ host's network settings, the `--timeout` option, and Ctrl-C / SIGTERM as a stop.
 from __future__ import annotations
 
 import argparse
-import signal
-import threading
-from collections.abc import Iterator
-from contextlib import contextmanager
 
 from shared.config import NetworkSettings, RigConfig
 from shared.errors import EvcatcherError
@@ -37,20 +33,3 @@ def add_timeout_option(parser: argparse.ArgumentParser) -> None:
 def check_timeout(timeout_s: float) -> None:
     if not timeout_s > 0:
         raise EvcatcherError(f"--timeout must be positive, got {timeout_s}")
-
-
-@contextmanager
-def stop_on_signals(stop: threading.Event) -> Iterator[None]:
-    """While inside, SIGINT and SIGTERM set `stop`; the previous handlers come back after
-    (only the main thread may install handlers: elsewhere nothing changes)."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = {signum: signal.getsignal(signum) for signum in (signal.SIGINT, signal.SIGTERM)}
-    for signum in previous:
-        signal.signal(signum, lambda *_: stop.set())
-    try:
-        yield
-    finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)

@@ -15,7 +15,8 @@ import signal
 import threading
 import time
 from collections import Counter, deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from types import FrameType
 from typing import Any, Generic, TypeVar
@@ -219,6 +220,31 @@ class Serving:
     close: Callable[[], None] | None = None
 
 
+@contextmanager
+def stop_on_signals(stop: threading.Event) -> Iterator[None]:
+    """While inside, SIGINT and SIGTERM set `stop`; the previous handlers come back after
+    (only the main thread may install handlers: elsewhere nothing changes).
+
+    The handler sets the event from a thread of its own. A handler runs in the main thread
+    between two of its bytecodes, which may be inside `stop.wait` holding the event's lock:
+    `stop.set()` right there would wait for that lock forever (a service hung so on its
+    launcher's SIGTERM). The thread takes the lock once the interrupted wait lets it go.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def on_signal(signum: int, frame: FrameType | None) -> None:
+        threading.Thread(target=stop.set, name="stop", daemon=True).start()
+
+    previous = {signum: signal.signal(signum, on_signal) for signum in _STOP_SIGNALS}
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
+
 def serve_all(servings: Sequence[Serving]) -> None:
     """Announce each service, then run until SIGINT/SIGTERM or until a service sets its stop
     event: each one's tick every its tick_s, each one's stats once a second; then close every
@@ -227,11 +253,7 @@ def serve_all(servings: Sequence[Serving]) -> None:
     if any(serving.runtime.stop_event is not stop for serving in servings):
         raise ValueError("the services of one process must share one stop event")
 
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    handlers = {signum: signal.signal(signum, on_signal) for signum in _STOP_SIGNALS}
-    try:
+    with stop_on_signals(stop):
         for serving in servings:
             serving.runtime.announce()
         start = time.monotonic()
@@ -251,9 +273,6 @@ def serve_all(servings: Sequence[Serving]) -> None:
                     break
         for serving in reversed(servings):
             serving.runtime.close()
-    finally:
-        for signum, handler in handlers.items():
-            signal.signal(signum, handler)
 
 
 def run_servings(servings: Sequence[Serving]) -> None:

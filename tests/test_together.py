@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import threading
 
 import pytest
@@ -10,7 +11,7 @@ import pytest
 from services.together import main as together_main
 from services.together import service_list
 from shared.errors import EvcatcherError
-from shared.runtime import ServiceRuntime, Serving, run_servings
+from shared.runtime import ServiceRuntime, Serving, run_servings, stop_on_signals
 
 
 def test_services_are_taken_in_their_start_order() -> None:
@@ -97,3 +98,25 @@ def test_the_services_of_one_process_share_one_stop_event() -> None:
     servings = [_serving(threading.Event(), log, "a"), _serving(threading.Event(), log, "b")]
     with pytest.raises(ValueError, match="share one stop event"):
         run_servings(servings)
+
+
+def test_a_signal_that_lands_inside_the_stop_events_wait_stops_instead_of_hanging() -> None:
+    """A handler runs between two bytecodes of the main thread, which may be inside
+    `stop.wait()` holding the event's lock; setting the event right there would wait for that
+    lock forever (a service hung so on its launcher's SIGTERM)."""
+    stop = threading.Event()
+    before = signal.getsignal(signal.SIGTERM)
+    with stop_on_signals(stop):
+        handler = signal.getsignal(signal.SIGTERM)
+        assert callable(handler)
+
+        def interrupted_wait() -> None:
+            with stop._cond:  # type: ignore[attr-defined]  # what an interrupted wait holds
+                handler(signal.SIGTERM, None)
+
+        waiter = threading.Thread(target=interrupted_wait, daemon=True)
+        waiter.start()
+        waiter.join(2.0)
+        assert not waiter.is_alive(), "the handler waited for the lock its own thread held"
+        assert stop.wait(2.0)
+    assert signal.getsignal(signal.SIGTERM) is before

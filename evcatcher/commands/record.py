@@ -14,10 +14,11 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from evcatcher.peer import add_timeout_option, check_timeout, network_of, stop_on_signals
+from evcatcher.peer import add_timeout_option, check_timeout, network_of
 from shared.cli import add_peer_options, config_from_args
 from shared.errors import EvcatcherError
 from shared.keys import Keys
+from shared.runtime import stop_on_signals
 
 if TYPE_CHECKING:  # mcap is imported only by the commands that use it
     from evcatcher.recording import RecordingWriter

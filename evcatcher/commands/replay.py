@@ -27,10 +27,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from evcatcher.peer import add_timeout_option, check_timeout, network_of, stop_on_signals
+from evcatcher.peer import add_timeout_option, check_timeout, network_of
 from shared.cli import add_peer_options, config_from_args
 from shared.errors import EvcatcherError
 from shared.keys import Keys
+from shared.runtime import stop_on_signals
 from shared.topology import actuator_topics, sensor_data_topics
 
 

@@ -16,10 +16,11 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from evcatcher.peer import network_of, stop_on_signals
+from evcatcher.peer import network_of
 from shared.cli import add_peer_options, config_from_args
 from shared.keys import Keys
 from shared.messages import ServiceStats
+from shared.runtime import stop_on_signals
 
 
 @dataclass

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import signal
 import sys
 import threading
 from pathlib import Path
 
 from shared.cli import config_from_args
+from shared.runtime import stop_on_signals
 
 
 def run(args: argparse.Namespace) -> int:
@@ -17,12 +17,13 @@ def run(args: argparse.Namespace) -> int:
     config = config_from_args(args)
     config_args = ["--config", str(args.config), *[f"--set={o}" for o in args.overrides]]
     stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
     supervise = not args.no_supervise
-    with Host(
-        config, host=args.host, config_args=config_args, log_dir=args.logs, supervise=supervise
-    ) as host:
+    with (
+        stop_on_signals(stop),
+        Host(
+            config, host=args.host, config_args=config_args, log_dir=args.logs, supervise=supervise
+        ) as host,
+    ):
         print(
             f"{args.host}: {', '.join(host.services)} up (rig {config.name}); Ctrl-C to stop",
             file=sys.stderr,

@@ -68,7 +68,7 @@ from shared.messages import (
     ShotStart,
     ShotTruth,
 )
-from shared.runtime import ServiceRuntime
+from shared.runtime import ServiceRuntime, stop_on_signals
 from shared.session import now_ns, wait_for_liveliness
 from shared.wire import WireError, decode
 
@@ -627,8 +627,6 @@ def open_recording(
 
 def serve_saved(path: Path, dashboard: DashboardSettings) -> int:
     """Serve a saved recording on the web dashboard until SIGINT or SIGTERM."""
-    import signal
-
     from services.viz.serve import DashboardServer
 
     if not path.is_file():
@@ -636,18 +634,16 @@ def serve_saved(path: Path, dashboard: DashboardSettings) -> int:
 
         raise DashboardError(f"no recording at {path}")
     stop = threading.Event()
-    previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     server = DashboardServer(dashboard, recording=path)
     try:
-        print(server.announce(), flush=True)
-        while not stop.wait(0.2):
-            if not server.running():
-                log.error("viz: the rerun server exited")
-                return 1
+        with stop_on_signals(stop):
+            print(server.announce(), flush=True)
+            while not stop.wait(0.2):
+                if not server.running():
+                    log.error("viz: the rerun server exited")
+                    return 1
     finally:
         server.stop()
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
     return 0
 
 

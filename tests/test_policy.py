@@ -147,6 +147,26 @@ def _run_out(policy: TriggerPolicy, preds: list[Prediction]) -> list[Decision | 
 
 
 @pytest.mark.parametrize("mode", TRIGGER_MODES)
+def test_a_wide_ttc_sigma_widens_the_estimate_but_holds_no_consistent_flight(
+    mode: TriggerMode,
+) -> None:
+    """The TTC sigma floors the impact time's std (a shot's TTC errors are one error), so an
+    unsure TTC on a ball moving sideways makes x_std wide; the "too uncertain" rule reads the
+    predictions' own scatter, and a consistent flight still commits in every mode."""
+    config = parse_config({"estimate": {"mode": mode}})
+    policy = make_policy(config, rail_move_s=_rail_move_s)
+    sideways = [
+        dataclasses.replace(p, x_m=p.x_m - 1.0 * (p.t_s - TRIGGER_S), sigma_ttc_s=0.3)
+        for p in _stream(30, sigma_m=0.005, seed=5)
+    ]
+    committed = [o for o in _run_out(policy, sideways) if isinstance(o, Decision)]
+    assert len(committed) == 1
+    # 0.3 s of TTC sigma times the line's slope (0.6 - 1.0 m/s) is above the net's 0.1 m.
+    assert committed[0].x_std_m > 0.11
+    assert policy.n_uncertain == 0
+
+
+@pytest.mark.parametrize("mode", TRIGGER_MODES)
 def test_no_mode_commits_an_estimate_wider_than_the_net(mode: TriggerMode) -> None:
     # Predictions each unsure by 0.2 m (and scattered by it): the fit's impact x std is far
     # above max_x_std_m in every mode, which holds with the reason instead of sending the

@@ -353,7 +353,9 @@ def test_online_ttc_weights_match_batch(window: int) -> None:
         assert online.add(*row)
         assert plain.add(*row)
         assert drag.add(*row)
-    batch = estimate_impact(t, x, sigma, ttc, impact_window=window, ttc_weight=sigma_ttc**-2)
+    batch = estimate_impact(
+        t, x, sigma, ttc, impact_window=window, ttc_weight=sigma_ttc**-2, ttc_sigma=sigma_ttc
+    )
     a = online.estimate()
     for name in ("x_impact_m", "t_impact_s", "x_std_m", "t_std_s"):
         assert getattr(a, name) == pytest.approx(getattr(batch, name), rel=1e-9)
@@ -366,3 +368,44 @@ def test_online_ttc_weights_match_batch(window: int) -> None:
     # A TTC without a sigma counts as 1 s of spread: next to nothing against these.
     assert online.ttc_weight(None) == online.ttc_weight(math.nan) == 1.0
     assert plain.ttc_weight(0.01) == 1.0
+
+
+def test_the_impact_times_std_is_what_the_ttc_sigmas_say_when_a_shot_shares_one_error() -> None:
+    """The network's TTC error is one per shot (it cannot tell a fast ball from a slow one,
+    frame after frame): the mean over frames keeps it whole, and its std must say so."""
+    rng = np.random.default_rng(11)
+    t = T_S
+    x = _line(t)
+    sigma = np.full(t.shape, 0.005)
+    sigma_ttc = np.linspace(0.060, 0.030, t.size)  # surer as the ball nears
+    within: dict[bool, list[float]] = {True: [], False: []}
+    for _ in range(400):
+        shared_s = rng.normal(0.0, 0.030)  # this shot's error, the surest sigma's size
+        ttc = IMPACT_S - t + shared_s + rng.normal(0.0, 0.004, t.size)
+        for floored in (True, False):
+            est = estimate_impact(
+                t,
+                x,
+                sigma,
+                ttc,
+                ttc_weight=sigma_ttc**-2,
+                ttc_sigma=sigma_ttc if floored else None,
+            )
+            within[floored].append(abs(est.t_impact_s - IMPACT_S) / est.t_std_s)
+    honest, spread = np.array(within[True]), np.array(within[False])
+    # With the sigmas: at least the 68 / 95 % of a calibrated std (they are as wide as the
+    # shared error or wider); from the spread alone, a std that covers almost nothing.
+    assert 0.68 <= np.mean(honest <= 1) <= 0.9
+    assert np.mean(honest <= 2) >= 0.95
+    assert np.mean(spread <= 1) < 0.15
+    # The floor is the weighted mean of the sigmas; x's std takes it through the slope.
+    ttc = IMPACT_S - t + 0.05
+    est = estimate_impact(t, x, sigma, ttc, ttc_weight=sigma_ttc**-2, ttc_sigma=sigma_ttc)
+    u = sigma_ttc**-2
+    assert est.t_std_s == pytest.approx(float(np.sum(u * sigma_ttc) / np.sum(u)), rel=1e-12)
+    assert est.x_std_m == pytest.approx(
+        math.hypot(est.line_std_m, est.b1_mps * est.t_std_s), rel=1e-9
+    )
+    assert estimate_impact(t, x, sigma, ttc).t_std_s == pytest.approx(0.0, abs=1e-9)
+    with pytest.raises(EstimateError, match="ttc_sigma"):
+        estimate_impact(t, x, sigma, ttc, ttc_sigma=-sigma_ttc)

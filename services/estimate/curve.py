@@ -155,7 +155,7 @@ class CurveImpactEstimator(RefittingEstimator):
         """The curve's estimate at the impact time; EstimateError if not `ready`."""
         line = self._line.estimate()
         impact_s = line.t_impact_s
-        t, x, sigma, _, _ = (np.array(column) for column in zip(*self._rows, strict=True))
+        t, x, sigma, _, _, _ = (np.array(column) for column in zip(*self._rows, strict=True))
         w = self._warp.warp(t, impact_s)
         square, grown = curve_basis(w, impact_s, warp=self._warp)
         end = curve_basis(np.array([impact_s]), impact_s, warp=self._warp)
@@ -178,11 +178,13 @@ class CurveImpactEstimator(RefittingEstimator):
             # and their slopes are zero).
             b0_m=x0_m + b0 - b1 * impact_s - c * float(end[0][0]) - d * float(end[1][0]),
             b1_mps=b1,
-            x_std_m=math.sqrt(line_std_m**2 + slope_mps * slope_mps * line.t_std_s**2),
+            x_std_m=math.hypot(line_std_m, slope_mps * line.t_std_s),
             t_std_s=line.t_std_s,
             line_std_m=line_std_m,
             reduced_chi2=reduced_chi2,
             n=line.n,
             weighted=self.weighted,
+            t_scatter_std_s=line.t_scatter_std_s,
+            x_scatter_std_m=math.hypot(line_std_m, slope_mps * line.t_scatter_std_s),
             b2_mps2=c + d,
         )

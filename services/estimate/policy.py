@@ -39,9 +39,10 @@ With the rail's reach given (`RailReach` of shared/reach.py, the rule actuate ap
 decision whose impact estimate lies more than a net's width beyond the soft limit is refused
 (the shot is abandoned, counted in `n_out_of_reach`: no command comes from an estimate that
 absurd), and one beyond the soft limit is sent to the soft limit (the decision's
-`target_x_m`; its `x_impact_m` stays the estimate). A decision whose estimate's x_std is
-above `max_x_std_m` is refused the same way (counted in `n_uncertain`): a spread wider than
-the net is a guess, not an estimate; so is one whose impact is not after the commit (counted
+`target_x_m`; its `x_impact_m` stays the estimate). A decision whose predictions scatter by
+more than `max_x_std_m` in the impact x (the estimate's `x_scatter_std_m`) is refused the same
+way (counted in `n_uncertain`): predictions that disagree by more than the net are a guess,
+not an estimate; so is one whose impact is not after the commit (counted
 in `n_past`, unless `drop_late_decisions` is off): no move catches a ball that is already
 there, and what makes such estimates is an input that is not an incoming ball (a still scene
 read as a ball at the rail).
@@ -449,11 +450,13 @@ class ShotPolicy(ABC):
             # flight: no move, a hold with the reason.
             self._abandon("no ball seen")
             return None
-        if not estimate.x_std_m <= self._settings.max_x_std_m:  # `not <=`: NaN is refused too
+        # The predictions' own scatter (not the TTC sigmas' floor, which every fast shot has):
+        # `not <=`, so that NaN is refused too.
+        if not estimate.x_scatter_std_m <= self._settings.max_x_std_m:
             self._n_uncertain += 1
             self._abandon(
-                f"estimate too uncertain: impact x std {estimate.x_std_m * 1e3:.0f} mm is above "
-                f"{self._settings.max_x_std_m * 1e3:.0f} mm"
+                f"estimate too uncertain: impact x std {estimate.x_scatter_std_m * 1e3:.0f} mm "
+                f"is above {self._settings.max_x_std_m * 1e3:.0f} mm"
             )
             return None
         t_impact_s = self._origin_s + estimate.t_impact_s

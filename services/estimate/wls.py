@@ -33,8 +33,12 @@ Uncertainty, the number the confidence trigger commits on:
   line, must not claim a near-zero error and make the confidence trigger commit early.
 - The impact time's std is std(t_i + ttc_i) / sqrt(M) over the M predictions it averages
   (sample std, M - 1 degrees of freedom; none with M = 1; with weights u the weighted std
-  over the effective count M = (sum u)^2 / sum u^2); it reaches x through the slope:
-  x_std^2 = var(line at t_bar) + b1^2 t_std^2.
+  over the effective count M = (sum u)^2 / sum u^2), the std of a mean of independent
+  errors, but never below the u-weighted mean of the predictions' own TTC sigmas: a shot's
+  TTC errors are one error more than many (the network cannot tell a fast ball from a slow
+  one, frame after frame), which a mean over frames keeps whole, and a calibrated sigma says
+  how large it is. A model without a TTC sigma has the spread's std alone. It reaches x
+  through the slope: x_std^2 = var(line at t_bar) + b1^2 t_std^2.
   The x and TTC errors are taken as independent.
 
 Numerics: every estimate is solved from running moment sums (the same code path for the
@@ -68,6 +72,10 @@ class ImpactEstimate:
 
     Times are in the caller's time frame (the frame of the `t_s` passed in).
     `reduced_chi2` is None when N = 2 (no degrees of freedom left to judge the scatter).
+    `t_scatter_std_s` and `x_scatter_std_m` are the impact time's and x's std from the
+    predictions' scatter alone (without the TTC sigmas' floor): how far the predictions
+    disagree with each other, which is what the policy's "too uncertain" rule reads;
+    `t_std_s` and `x_std_m` are how far the impact may be.
     `b2_mps2` is the "curve" motion model's curvature at t = 0, x ~ b0 + b1 t + b2 t^2 there
     (services/estimate/curve.py; b0_m, b1_mps are then the curve's value and slope at
     t = 0), 0 for a line.
@@ -83,6 +91,8 @@ class ImpactEstimate:
     reduced_chi2: float | None
     n: int
     weighted: bool
+    t_scatter_std_s: float
+    x_scatter_std_m: float
     b2_mps2: float = 0.0
 
     @property
@@ -147,6 +157,7 @@ def _solve(
     s_tau2_s2: float,
     s_u: float,
     s_uu: float,
+    s_u_sigma_s: float,
     weighted: bool,
 ) -> ImpactEstimate:
     """The estimate from moment sums of t - t0_s and x - x0_m.
@@ -156,7 +167,8 @@ def _solve(
     `s_tau_s`, `s_tau2_s2` are sum(u d) and sum(u d^2) of d = t + ttc - t0_s - tau0_s over the
     predictions the impact time averages, where tau0_s is the first prediction's ttc (an
     exact t + ttc then has an exact zero spread), with each prediction's weight u in the
-    impact time: s_u = sum(u), s_uu = sum(u^2) (every u 1: the count of them, both).
+    impact time: s_u = sum(u), s_uu = sum(u^2) (every u 1: the count of them, both), and
+    s_u_sigma_s = sum(u sigma_ttc) over the predictions that carry a TTC sigma (0: none do).
     """
     if n < 2:
         raise EstimateError(f"an impact estimate needs at least 2 predictions, got {n}")
@@ -199,10 +211,13 @@ def _solve(
     spread_s2 = max(s_tau2_s2 / s_u - d_mean_s * d_mean_s, 0.0)
     tau_var_s2 = spread_s2 * n_eff / (n_eff - 1) if n_eff > 1 + 1e-9 else 0.0
     tau_mean_s = tau0_s + d_mean_s
-    t_std_s = math.sqrt(tau_var_s2 / n_eff)
+    # The spread's std of the mean holds for independent errors; a shot's TTC errors are one
+    # error, frame after frame, whose size the network's sigmas give: their weighted mean.
+    scatter_t_std_s = math.sqrt(tau_var_s2 / n_eff)
+    t_std_s = max(scatter_t_std_s, s_u_sigma_s / s_u)
     line_var_m2 = scale * (c00 + 2.0 * c01 * tau_mean_s + c11 * tau_mean_s * tau_mean_s)
     line_std_m = math.sqrt(max(line_var_m2, 0.0))
-    x_std_m = math.sqrt(line_std_m * line_std_m + b1 * b1 * t_std_s * t_std_s)
+    x_std_m = math.hypot(line_std_m, b1 * t_std_s)
     return ImpactEstimate(
         x_impact_m=x0_m + a0 + b1 * tau_mean_s,
         t_impact_s=t0_s + tau_mean_s,
@@ -214,6 +229,8 @@ def _solve(
         reduced_chi2=reduced_chi2,
         n=n,
         weighted=weighted,
+        t_scatter_std_s=scatter_t_std_s,
+        x_scatter_std_m=math.hypot(line_std_m, b1 * scatter_t_std_s),
     )
 
 
@@ -237,6 +254,7 @@ def estimate_impact(
     weighted: bool = True,
     impact_window: int = 0,
     ttc_weight: npt.ArrayLike | None = None,
+    ttc_sigma: npt.ArrayLike | None = None,
 ) -> ImpactEstimate:
     """Fit the line to N predictions and extrapolate it to the mean predicted impact time.
 
@@ -245,6 +263,8 @@ def estimate_impact(
     ablation with equal weights (sigma then only feeds the uncertainty). `impact_window`
     K > 0 averages the impact time over the last K predictions only (0: all, the paper).
     `ttc_weight` (N,) > 0 weighs each prediction's t + ttc in that mean (None: equally).
+    `ttc_sigma` (N,) >= 0, each TTC's sigma (0: none given; None: none has one), floors the
+    impact time's std at their weighted mean.
     Raises EstimateError on N < 2, mismatched shapes, non-finite values, sigma <= 0, or
     times that are all equal.
     """
@@ -277,6 +297,10 @@ def estimate_impact(
     if u.shape[0] != n or not (u > 0).all():
         raise EstimateError(f"ttc_weight must hold {n} positive weights, got {u.tolist()}")
     u = u[first:]
+    sig = np.zeros(n) if ttc_sigma is None else _as_vector("ttc_sigma", ttc_sigma)
+    if sig.shape[0] != n or not (sig >= 0).all():
+        raise EstimateError(f"ttc_sigma must hold {n} sigmas >= 0, got {sig.tolist()}")
+    sig = sig[first:]
     chi = _Moments.of(inv_var, dt, dx)
     if weighted:
         fit, spread = chi, None
@@ -294,8 +318,17 @@ def estimate_impact(
         s_tau2_s2=float(np.sum(u * tau * tau)),
         s_u=float(np.sum(u)),
         s_uu=float(np.sum(u * u)),
+        s_u_sigma_s=float(np.sum(u * sig)),
         weighted=weighted,
     )
+
+
+def ttc_sigma(sigma_ttc_s: float | None) -> float:
+    """A prediction's TTC sigma as the impact time's std takes it: at least MIN_TTC_SIGMA_S,
+    0 where the model gives none (or none finite)."""
+    if sigma_ttc_s is None or not (math.isfinite(sigma_ttc_s) and sigma_ttc_s > 0):
+        return 0.0
+    return max(sigma_ttc_s, MIN_TTC_SIGMA_S)
 
 
 class OnlineImpactEstimator:
@@ -336,8 +369,11 @@ class OnlineImpactEstimator:
         self._s_tau2_s2 = 0.0
         self._s_u = 0.0
         self._s_uu = 0.0
-        # (tau, its weight u) of the latest impact_window predictions.
-        self._recent_tau: deque[tuple[float, float]] = deque(maxlen=self._impact_window or None)
+        self._s_u_sigma_s = 0.0
+        # (tau, its weight u, its TTC sigma) of the latest impact_window predictions.
+        self._recent_tau: deque[tuple[float, float, float]] = deque(
+            maxlen=self._impact_window or None
+        )
 
     @property
     def weighted(self) -> bool:
@@ -402,13 +438,15 @@ class OnlineImpactEstimator:
             self._spread.add(variance, dt, dx)
         tau = dt + (ttc_s - self._tau0_s)
         u = self.ttc_weight(sigma_ttc_s)
+        sigma_tau_s = ttc_sigma(sigma_ttc_s)
         if self._impact_window:
-            self._recent_tau.append((tau, u))
+            self._recent_tau.append((tau, u, sigma_tau_s))
         else:
             self._s_tau_s += u * tau
             self._s_tau2_s2 += u * tau * tau
             self._s_u += u
             self._s_uu += u * u
+            self._s_u_sigma_s += u * sigma_tau_s
         self._n += 1
         return True
 
@@ -417,12 +455,14 @@ class OnlineImpactEstimator:
         if self._impact_window:
             # At most K values: summed afresh, so no running sum drifts as values leave.
             recent = self._recent_tau
-            s_tau = sum(u * v for v, u in recent)
-            s_tau2 = sum(u * v * v for v, u in recent)
-            s_u, s_uu = sum(u for _, u in recent), sum(u * u for _, u in recent)
+            s_tau = sum(u * v for v, u, _ in recent)
+            s_tau2 = sum(u * v * v for v, u, _ in recent)
+            s_u, s_uu = sum(u for _, u, _ in recent), sum(u * u for _, u, _ in recent)
+            s_u_sigma = sum(u * sigma for _, u, sigma in recent)
         else:
             s_tau, s_tau2 = self._s_tau_s, self._s_tau2_s2
             s_u, s_uu = self._s_u, self._s_uu
+            s_u_sigma = self._s_u_sigma_s
         return _solve(
             n=self._n,
             t0_s=self._t0_s,
@@ -435,6 +475,7 @@ class OnlineImpactEstimator:
             s_tau2_s2=s_tau2,
             s_u=s_u,
             s_uu=s_uu,
+            s_u_sigma_s=s_u_sigma,
             weighted=self._weighted,
         )
 
@@ -489,8 +530,9 @@ class RefittingEstimator:
         self._line = OnlineImpactEstimator(
             weighted=weighted, impact_window=impact_window, ttc_weighted=ttc_weighted
         )
-        # (t_s, x_m, sigma_m, ttc_s, the TTC's weight in the impact time) per prediction.
-        self._rows: list[tuple[float, float, float, float, float]] = []
+        # (t_s, x_m, sigma_m, ttc_s, the TTC's weight in the impact time, its sigma or 0) per
+        # prediction.
+        self._rows: list[tuple[float, float, float, float, float, float]] = []
 
     def reset(self) -> None:
         """Forget every prediction (a new shot)."""
@@ -523,7 +565,9 @@ class RefittingEstimator:
         """Take one prediction (as `OnlineImpactEstimator.add`); False if it was rejected."""
         if not self._line.add(t_s, x_m, sigma_m, ttc_s, sigma_ttc_s):
             return False
-        self._rows.append((t_s, x_m, sigma_m, ttc_s, self._line.ttc_weight(sigma_ttc_s)))
+        self._rows.append(
+            (t_s, x_m, sigma_m, ttc_s, self._line.ttc_weight(sigma_ttc_s), ttc_sigma(sigma_ttc_s))
+        )
         return True
 
 
@@ -549,7 +593,9 @@ class DragImpactEstimator(RefittingEstimator):
     def estimate(self) -> ImpactEstimate:
         """The drag-aware estimate; EstimateError if not `ready`."""
         line = self._line.estimate()
-        t, x, sigma, ttc, u = (np.array(column) for column in zip(*self._rows, strict=True))
+        t, x, sigma, ttc, u, sigma_ttc = (
+            np.array(column) for column in zip(*self._rows, strict=True)
+        )
         warped = self._warp.warp(t, line.t_impact_s)
         # ttc moved with the clock, so that mean(w + ttc') is still T.
         return estimate_impact(
@@ -560,4 +606,5 @@ class DragImpactEstimator(RefittingEstimator):
             weighted=self.weighted,
             impact_window=self._line.impact_window,
             ttc_weight=u,
+            ttc_sigma=sigma_ttc,
         )

@@ -84,8 +84,10 @@ class EstimateSettings(Settings):
     # with fewer than min_predictions others is given up ("no ball seen"), never guessed.
     # Models without a presence head always read 1.
     min_presence: float = Field(0.5, ge=0, le=1.0)
-    # No mode commits an estimate whose impact x_std (the fit's, from the network's sigmas)
-    # is above this: its one-sigma spread is wider than the net catches around its centre
+    # No mode commits an estimate whose predictions scatter by more than this in the impact
+    # x (the line's std and the spread of t + ttc, services/estimate/wls.py
+    # x_scatter_std_m; not the TTC sigmas' floor of x_std, which every fast shot has): that
+    # one-sigma spread is wider than the net catches around its centre
     # (0.10 m: half the default net's 0.24 m opening less the ball's 0.02 m radius), so the
     # move is a guess. The shot is given up with a hold ("estimate too uncertain"). What a
     # calibrated network does on what is no flight: a real recording of another camera, a

@@ -70,3 +70,13 @@ def test_a_bench_fails_when_its_precondition_does_not_hold() -> None:
     )
     assert result.returncode == 1
     assert "FAIL: infer answered 0 of 5000 BEHIs" in result.stderr
+
+
+@pytest.mark.slow
+def test_the_pipeline_bench_runs_the_services_in_one_process() -> None:
+    result = _run("bench_pipeline.py", ["--quick", "--one-process"])
+    assert result.returncode == 0, f"{result.stdout[-3000:]}\n{result.stderr[-3000:]}"
+    assert result.stdout.startswith("services in one process"), result.stdout
+    # Actuate's own figure came back through its stats: it took the commands in that process.
+    handler = result.stdout.rsplit("command -> actuate's handler (its own p50): ", 1)[-1]
+    assert float(handler.split()[0]) > 0, result.stdout

@@ -12,6 +12,7 @@ import ast
 import math
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -64,7 +65,8 @@ class _Session:
 
 
 class FakeRuntime:
-    """What ActuateService uses of a ServiceRuntime; `serve` returns at once."""
+    """What ActuateService and serving it use of a ServiceRuntime; serving ends at once (its
+    announcement sets the stop event)."""
 
     def __init__(self, config: RigConfig, **_: object) -> None:
         self.config = config
@@ -72,7 +74,20 @@ class FakeRuntime:
         self.session = _Session()
         self.sent: list[Any] = []
         self.handlers: dict[str, Callable[[Any], None]] = {}
-        self.served = False
+        self.stop_event = threading.Event()
+        self.closed = False
+
+    def announce(self) -> None:
+        self.stop_event.set()
+
+    def publish_stats(self) -> None:
+        pass
+
+    def _launcher_gone(self) -> bool:
+        return False
+
+    def close(self) -> None:
+        self.closed = True
 
     def publisher(self, topic: Topic[Message]) -> _Publisher:
         return _Publisher(self.sent)
@@ -85,11 +100,6 @@ class FakeRuntime:
 
     def record_latency(self, stage: str, ms: float) -> None:
         pass
-
-    def serve(self, *, tick: Callable[[], None] | None = None, tick_s: float = 0.005) -> None:
-        self.served = True
-        if tick is not None:
-            tick()
 
 
 class FakeRailSettings(ActuateSettings):
@@ -271,10 +281,10 @@ def test_the_service_closes_its_rail_at_shutdown(
     assert rail.closed
 
     # A serve that fails still lets the rail go.
-    def broken(self: FakeRuntime, **_: object) -> None:
+    def broken(self: FakeRuntime) -> None:
         raise RuntimeError("the session died")
 
-    monkeypatch.setattr(FakeRuntime, "serve", broken)
+    monkeypatch.setattr(FakeRuntime, "announce", broken)
     with pytest.raises(RuntimeError, match="session died"):
         actuate_service.main([])
     assert FakeRail.built[-1].closed

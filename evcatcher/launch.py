@@ -4,8 +4,9 @@
 (listening on the host's endpoints, connecting to other hosts'), one child process per
 service placed on the host (or, with the host's `one_process`, one for its sensor, infer,
 estimate and actuate together, services/together.py: a process is named by its services,
-`actuate+estimate+infer+sensor`, in `processes`, `restarts` and its log), start-up confirmed by the services' liveliness tokens (never by
-sleeping), shutdown by SIGTERM with a SIGKILL fallback. With `supervise=True` a service that
+`actuate+estimate+infer+sensor`, in `processes`, `restarts` and its log), start-up
+confirmed by the services' liveliness tokens (never by sleeping), shutdown by SIGTERM with a
+SIGKILL fallback. With `supervise=True` a service that
 dies after start-up is started again, after a back-off that doubles while it keeps dying
 (`RESTART_BACKOFF_S`), each restart logged.
 

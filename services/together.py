@@ -20,7 +20,7 @@ import importlib
 import sys
 import threading
 
-from shared.cli import add_service_options, config_from_args, follow_launcher, setup_logging
+from shared.cli import service_arguments
 from shared.config import ONE_PROCESS_SERVICES
 from shared.errors import EvcatcherError
 from shared.runtime import Serving, run_servings
@@ -44,21 +44,21 @@ def service_list(text: str) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of a process of several services."""
-    parser = argparse.ArgumentParser(
-        prog=f"evcatcher-{NAME}", description="Several evcatcher services in one process."
+
+    def services_option(parser: argparse.ArgumentParser) -> None:
+        parser.add_argument(
+            "--services",
+            type=service_list,
+            required=True,
+            help=f"comma-separated, any of {', '.join(ONE_PROCESS_SERVICES)}",
+        )
+
+    args, config = service_arguments(
+        NAME,
+        argv,
+        description="Several evcatcher services in one process.",
+        add_options=services_option,
     )
-    add_service_options(parser)
-    parser.add_argument(
-        "--services",
-        type=service_list,
-        required=True,
-        help=f"comma-separated, any of {', '.join(ONE_PROCESS_SERVICES)}",
-    )
-    args = parser.parse_args(argv)
-    setup_logging(args.log_level)
-    if args.launcher_pid is not None:
-        follow_launcher(args.launcher_pid)
-    config = config_from_args(args)
     if args.host not in config.hosts:
         raise EvcatcherError(
             f"host {args.host!r} is not in the configuration (hosts: {sorted(config.hosts)})"

@@ -73,13 +73,21 @@ def setup_logging(level: str) -> None:
 
 
 def service_arguments(
-    service: str, argv: Sequence[str] | None
+    service: str,
+    argv: Sequence[str] | None,
+    *,
+    description: str | None = None,
+    add_options: Callable[[argparse.ArgumentParser], None] | None = None,
 ) -> tuple[argparse.Namespace, RigConfig]:
-    """Parse a service's command line, set up logging, and load the configuration."""
+    """Parse a service's command line (with the options `add_options` adds), set up logging,
+    and load the configuration."""
     parser = argparse.ArgumentParser(
-        prog=f"evcatcher-{service}", description=f"The evcatcher {service} service."
+        prog=f"evcatcher-{service}",
+        description=description or f"The evcatcher {service} service.",
     )
     add_service_options(parser)
+    if add_options is not None:
+        add_options(parser)
     args = parser.parse_args(argv)
     setup_logging(args.log_level)
     if args.launcher_pid is not None:

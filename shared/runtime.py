@@ -79,10 +79,15 @@ class ServiceRuntime:
         self.host = host
         self.keys = Keys(config.name)
         self._owns_session = session is None
-        self.session = session or open_session(
-            service_config(config.hosts[host].network, identity=service, host=host), what=service
+        self.session = (
+            open_session(
+                service_config(config.hosts[host].network, identity=service, host=host),
+                what=service,
+            )
+            if session is None
+            else session
         )
-        self.stop_event = stop_event or threading.Event()
+        self.stop_event = threading.Event() if stop_event is None else stop_event
         self._lock = threading.Lock()
         self._counters: dict[str, Counter[str]] = {
             "received": Counter(),

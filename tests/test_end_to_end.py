@@ -31,10 +31,8 @@ ENTITIES = {
 }
 
 
-def test_demo_catches_seeded_shots_and_records_them(tmp_path: Path) -> None:
-    from rerun.chunk import RrdReader
-
-    recording = tmp_path / "demo.rrd"
+def _demo(logs: Path, *args: str) -> str:
+    """`evcatcher demo --seed 1` with `args` on a free port, logs in `logs`: its output."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     result = subprocess.run(
         [
@@ -42,54 +40,13 @@ def test_demo_catches_seeded_shots_and_records_them(tmp_path: Path) -> None:
             "-m",
             "evcatcher.cli",
             "demo",
-            "--shots",
-            "4",
-            "--seed",
-            "1",
-            "--save",
-            str(recording),
-            "--logs",
-            str(tmp_path / "logs"),
-            "--set",
-            f'hosts.local.network.listen=["{endpoint}"]',
-        ],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        timeout=300,
-        check=False,
-    )
-    assert result.returncode == 0, result.stderr[-2000:]
-    caught = re.search(r"caught (\d+)/(\d+)", result.stdout)
-    assert caught is not None, result.stdout
-    assert caught.group(1) == caught.group(2) == "4", result.stdout
-    assert "lost" not in result.stdout.split("caught")[1]
-    # The total and each stage of the committing BEHI are reported.
-    assert re.search(r"latency last event -> command: p50 [\d.]+ ms", result.stdout)
-    stages = dict(re.findall(r"(\w+->\w+) ([\d.]+) ms", result.stdout))
-    assert set(stages) == {"event->behi", "behi->predict", "predict->estimate", "estimate->command"}
-    assert all(float(ms) > 0 for ms in stages.values()), stages
-    paths = {str(chunk.entity_path) for chunk in RrdReader(recording).stream()}
-    assert paths >= ENTITIES, f"missing {sorted(ENTITIES - paths)}"
-
-
-def _demo(tmp_path: Path, *overrides: str) -> str:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "evcatcher.cli",
-            "demo",
-            "--shots",
-            "3",
             "--seed",
             "1",
             "--logs",
-            str(tmp_path),
+            str(logs),
             "--set",
             f'hosts.local.network.listen=["{endpoint}"]',
-            *(arg for override in overrides for arg in ("--set", override)),
+            *args,
         ],
         cwd=REPO,
         capture_output=True,
@@ -101,10 +58,28 @@ def _demo(tmp_path: Path, *overrides: str) -> str:
     return result.stdout
 
 
+def test_demo_catches_seeded_shots_and_records_them(tmp_path: Path) -> None:
+    from rerun.chunk import RrdReader
+
+    recording = tmp_path / "demo.rrd"
+    stdout = _demo(tmp_path / "logs", "--shots", "4", "--save", str(recording))
+    caught = re.search(r"caught (\d+)/(\d+)", stdout)
+    assert caught is not None, stdout
+    assert caught.group(1) == caught.group(2) == "4", stdout
+    assert "lost" not in stdout.split("caught")[1]
+    # The total and each stage of the committing BEHI are reported.
+    assert re.search(r"latency last event -> command: p50 [\d.]+ ms", stdout)
+    stages = dict(re.findall(r"(\w+->\w+) ([\d.]+) ms", stdout))
+    assert set(stages) == {"event->behi", "behi->predict", "predict->estimate", "estimate->command"}
+    assert all(float(ms) > 0 for ms in stages.values()), stages
+    paths = {str(chunk.entity_path) for chunk in RrdReader(recording).stream()}
+    assert paths >= ENTITIES, f"missing {sorted(ENTITIES - paths)}"
+
+
 def test_one_process_catches_the_same_shots_with_the_same_estimates(tmp_path: Path) -> None:
     """The host's `one_process` changes where the services run, not what they decide."""
-    apart = _demo(tmp_path / "apart")
-    together = _demo(tmp_path / "together", "hosts.local.one_process=true")
+    apart = _demo(tmp_path / "apart", "--shots", "3")
+    together = _demo(tmp_path / "together", "--shots", "3", "--set", "hosts.local.one_process=true")
     rows = re.compile(r"^\s+(\d+)\s+[\d.]+\s+-?\d+mm\s+(-?\d+)mm", re.MULTILINE)
     assert len(rows.findall(apart)) == 3, apart
     assert rows.findall(together) == rows.findall(apart), (apart, together)

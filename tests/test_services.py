@@ -380,23 +380,6 @@ def test_one_process_runs_the_services_together_on_one_session(tmp_path: Path) -
     assert (tmp_path / "logs-local" / "actuate+estimate.log").exists()
 
 
-def test_a_process_of_several_services_that_dies_at_start_up_is_named(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    overrides = local_overrides(
-        free_port(),
-        ["infer", "estimate"],
-        **{"infer.model_path": '"README.md"', "hosts.local.one_process": "true"},
-    )
-    config = tmp_path / "rig.toml"
-    config.write_text("")
-    args = ["up", str(config), "--host", "local", "--logs", str(tmp_path / "logs")]
-    assert cli_main(args + [f"--set={o}" for o in overrides]) == 2
-    err = capsys.readouterr().err
-    assert "estimate+infer exited during start-up: estimate+infer: README.md is not" in err, err
-    assert "logs/estimate+infer.log" in err
-
-
 def test_rig_config_defaults_are_loopback() -> None:
     config = RigConfig()
     for host in config.hosts.values():
@@ -404,11 +387,17 @@ def test_rig_config_defaults_are_loopback() -> None:
         assert not host.network.multicast_scouting
 
 
+@pytest.mark.parametrize(
+    ("one_process", "process"), [("false", "infer"), ("true", "estimate+infer")]
+)
 def test_a_service_that_dies_at_start_up_is_named(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], one_process: str, process: str
 ) -> None:
+    # With one_process, infer's failure ends the process it shares with estimate, named so.
     overrides = local_overrides(
-        free_port(), ["infer", "estimate"], **{"infer.model_path": '"README.md"'}
+        free_port(),
+        ["infer", "estimate"],
+        **{"infer.model_path": '"README.md"', "hosts.local.one_process": one_process},
     )
     config = tmp_path / "rig.toml"
     config.write_text("")
@@ -417,12 +406,10 @@ def test_a_service_that_dies_at_start_up_is_named(
     assert cli_main(args + [f"--set={o}" for o in overrides]) == 2
     err = capsys.readouterr().err
     # The service's own one-line reason, on the console, not only in its log.
-    assert "infer exited during start-up: infer: README.md is not" in err, err
+    assert f"{process} exited during start-up: {process}: README.md is not" in err, err
+    assert f"logs/{process}.log" in err
     assert time.monotonic() - started < 30.0  # not the 60 s start-up timeout
-    assert (
-        "not found" in (tmp_path / "logs" / "infer.log").read_text()
-        or (tmp_path / "logs" / "infer.log").stat().st_size > 0
-    )
+    assert (tmp_path / "logs" / f"{process}.log").stat().st_size > 0
 
 
 def _listening_ports() -> set[str]:

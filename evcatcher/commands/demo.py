@@ -370,8 +370,9 @@ def run(args: argparse.Namespace) -> int:
     )
     extra = {"viz": viz_args} if viz_args else {}
     services = ["sensor", "infer", "estimate", "actuate"] + (["viz"] if viz_args else [])
+    layout = ", sensor to actuate in one process" if config.hosts[args.host].one_process else ""
     print(
-        f"starting {', '.join(services)} (rig {config.name}, mode {config.estimate.mode})",
+        f"starting {', '.join(services)} (rig {config.name}, mode {config.estimate.mode}{layout})",
         file=sys.stderr,
     )
 

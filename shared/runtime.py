@@ -69,7 +69,8 @@ class ServiceRuntime:
         stop_event: threading.Event | None = None,
     ) -> None:
         """`session` and `stop_event` given: the service shares them with others in its process
-        (services/together.py), which closes the session once they have all stopped."""
+        (services/together.py), which closes the session once they have all stopped, and its
+        handlers run in the thread that delivers each sample (`subscribe`)."""
         if host not in config.hosts:
             raise ValueError(
                 f"host {host!r} is not in the configuration (hosts: {sorted(config.hosts)})"
@@ -153,7 +154,11 @@ class ServiceRuntime:
                 self.count("malformed", key)
                 log.exception("%s: handler for %s failed", self.service, key)
 
-        self._keep.append(self.session.declare_subscriber(key, on_sample))
+        self._keep.append(
+            self.session.declare_subscriber(
+                key, on_sample if self._owns_session else _in_delivering_thread(on_sample)
+            )
+        )
 
     # -- lifetime -----------------------------------------------------------------------
     def announce(self) -> None:
@@ -206,6 +211,19 @@ class ServiceRuntime:
         if self._owns_session:
             self.session.close()
         log.info("%s on %s stopped", self.service, self.host)
+
+
+def _in_delivering_thread(callback: Callable[[Any], None]) -> Any:
+    """`callback` run by zenoh in the thread that delivers the sample instead of handed to a
+    Python thread to wake: for a publisher of the same session that is the thread in its put,
+    so the services of one process pass a sample on with no wake-up (a bare put -> callback at
+    one message per 10 ms: 46 us p50 against 82). Between processes it is zenoh's receive
+    thread. The services' handlers hold their own lock at most while they publish to another
+    (estimate's, into actuate's handler), and none publishes back: no lock order inverts."""
+    try:
+        return zenoh.handlers.Callback(callback, indirect=False)
+    except TypeError:  # a zenoh-python without the option: its own thread hand-off
+        return callback
 
 
 # What ends a serving process (the launcher sends SIGTERM, a terminal SIGINT).

@@ -120,3 +120,42 @@ def test_a_signal_that_lands_inside_the_stop_events_wait_stops_instead_of_hangin
         assert not waiter.is_alive(), "the handler waited for the lock its own thread held"
         assert stop.wait(2.0)
     assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_services_on_one_session_pass_a_sample_on_in_the_publishers_thread() -> None:
+    """On a shared session a service's handler runs inside the put that delivers its sample:
+    no thread to wake between the services of one process (a plain zenoh subscriber on the
+    same session gets it on a thread of zenoh's)."""
+    import zenoh
+
+    from shared import topology
+    from shared.config import RigConfig
+    from shared.messages import Heartbeat
+    from shared.session import now_ns
+
+    session = zenoh.open(zenoh.Config())
+    try:
+        config, stop = RigConfig(), threading.Event()
+        receiver, sender = (
+            ServiceRuntime(config, service=name, host="local", session=session, stop_event=stop)
+            for name in ("actuate", "estimate")
+        )
+        threads: dict[str, int] = {}
+        got = threading.Barrier(2, timeout=2.0)
+
+        def on_heartbeat(message: Heartbeat) -> None:
+            threads["service"] = threading.get_ident()
+
+        def plain(sample: object) -> None:
+            threads["plain"] = threading.get_ident()
+            got.wait()
+
+        receiver.subscribe(topology.HEARTBEAT, on_heartbeat)
+        declared = session.declare_subscriber(receiver.keys.heartbeat, plain)
+        sender.publisher(topology.HEARTBEAT).put(Heartbeat(sender="test", wall_ns=now_ns()))
+        assert threads.get("service") == threading.get_ident()  # before the put returned
+        got.wait()
+        assert threads["plain"] != threading.get_ident()
+        declared.undeclare()
+    finally:
+        session.close()

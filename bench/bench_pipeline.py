@@ -63,6 +63,8 @@ PATH_HOPS = 3
 # Per-stage latencies of every command (ms), from its stamps.
 stages: dict[str, list[float]] = {}
 SIZE_PX = 16
+# Last event -> the command's publication (its stamp), per timed command (ms).
+published: list[float] = []
 # Reasons of the hold / centre commands the estimate sent instead of a catch.
 safe_commands: list[str] = []
 
@@ -94,6 +96,7 @@ def measure(
     config = load_config(overrides=overrides)
     keys = Keys(config.name)
     latencies: list[float] = []
+    published.clear()
     safe_commands.clear()
     own_ms: dict[str, float] = {}
     got = threading.Event()
@@ -108,6 +111,7 @@ def measure(
             got.set()
             return
         latencies.append((received - command.stamps.event_ns) / 1e6)
+        published.append((command.stamps.command_ns - command.stamps.event_ns) / 1e6)
         for stage, ms in {
             **command.stamps.latencies_ms(),
             "command->received": (received - command.stamps.command_ns) / 1e6,
@@ -201,6 +205,12 @@ def main() -> None:
         f"p50 {np.percentile(latency, 50):.2f} ms, p99 {np.percentile(latency, 99):.2f} ms, "
         f"max {latency.max():.2f} ms (target <= 1 ms p50, <= 2 ms p99); "
         f"its {PATH_HOPS} bare hops alone: {PATH_HOPS * hop_p50:.2f} ms"
+    )
+    sent = np.array(published[5:])
+    print(
+        f"last event of the 12th window -> rail command published (its stamp): "
+        f"p50 {np.percentile(sent, 50):.2f} ms, p99 {np.percentile(sent, 99):.2f} ms "
+        "(in one process, actuate's handler runs inside that publication: its own p50 below)"
     )
     if safe_commands:
         print(f"  ({len(safe_commands)} shots given up instead, not timed: {safe_commands[:3]})")

@@ -6,6 +6,7 @@ import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -92,6 +93,16 @@ def _predictions(trigger_us: int, *, n: int, ttc0_s: float, sigma_m: float) -> l
     return out
 
 
+def _open_shot(host: Host, keys: Keys) -> tuple[Any, int]:
+    """Shot 7's trigger, from the router: a publisher for its predictions and its trigger time."""
+    assert host.router is not None
+    trigger_us = now_ns() // 1000
+    host.router.declare_publisher(keys.shot_start).put(
+        encode(ShotStart(shot_id=7, trigger_us=trigger_us, source="sim", wall_ns=now_ns()))
+    )
+    return host.router.declare_publisher(keys.prediction), trigger_us
+
+
 def _the_one_command(
     tmp_path: Path, mode: str, *, n: int, sigma_m: float
 ) -> tuple[RailCommand, list[Prediction]]:
@@ -102,12 +113,7 @@ def _the_one_command(
         assert host.router is not None
         keys = Keys("sim")
         commands = Collector(host.router, keys.rail_command, RailCommand)
-        start_pub = host.router.declare_publisher(keys.shot_start)
-        pred_pub = host.router.declare_publisher(keys.prediction)
-        trigger_us = now_ns() // 1000
-        start_pub.put(
-            encode(ShotStart(shot_id=7, trigger_us=trigger_us, source="sim", wall_ns=now_ns()))
-        )
+        pred_pub, trigger_us = _open_shot(host, keys)
         predictions = _predictions(trigger_us, n=n, ttc0_s=0.41, sigma_m=sigma_m)
         for prediction in predictions:
             # Paced as the BEHIs are (one per 10 ms after the trigger, which travels on its
@@ -355,12 +361,7 @@ def test_one_process_runs_the_services_together_on_one_session(tmp_path: Path) -
         stats = Collector(host.router, keys.stats, ServiceStats)
         commands = Collector(host.router, keys.rail_command, RailCommand)
         states = Collector(host.router, keys.rail_state, RailState)
-        start_pub = host.router.declare_publisher(keys.shot_start)
-        pred_pub = host.router.declare_publisher(keys.prediction)
-        trigger_us = now_ns() // 1000
-        start_pub.put(
-            encode(ShotStart(shot_id=7, trigger_us=trigger_us, source="sim", wall_ns=now_ns()))
-        )
+        pred_pub, trigger_us = _open_shot(host, keys)
         for prediction in _predictions(trigger_us, n=12, ttc0_s=0.41, sigma_m=0.01):
             time.sleep(0.01)
             pred_pub.put(encode(prediction))

@@ -124,8 +124,8 @@ def test_a_signal_that_lands_inside_the_stop_events_wait_stops_instead_of_hangin
 
 def test_services_on_one_session_pass_a_sample_on_in_the_publishers_thread() -> None:
     """On a shared session a service's handler runs inside the put that delivers its sample:
-    no thread to wake between the services of one process (a plain zenoh subscriber on the
-    same session gets it on a thread of zenoh's)."""
+    no thread to wake between the services of one process (a plain zenoh subscriber on that
+    session gets it on a thread of zenoh's)."""
     import zenoh
 
     from shared import topology

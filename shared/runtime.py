@@ -215,7 +215,7 @@ class ServiceRuntime:
 
 def _in_delivering_thread(callback: Callable[[Any], None]) -> Any:
     """`callback`, run by zenoh in the thread that delivers the sample (zenoh's default hands
-    each sample to a Python thread to wake). For a publisher on this session that thread is
+    each sample to a Python thread to wake). For a publisher on the one zenoh session, that is
     the one in its put: the services of one process pass a sample on with no wake-up (a bare
     put -> callback at one message per 10 ms: 46 us p50, 82 with the hand-off). From another
     process it is zenoh's receive thread. The services' handlers hold their own lock at most while they publish to another

@@ -218,8 +218,9 @@ def _in_delivering_thread(callback: Callable[[Any], None]) -> Any:
     each sample to a Python thread to wake). For a publisher on the one zenoh session, that is
     the one in its put: the services of one process pass a sample on with no wake-up (a bare
     put -> callback at one message per 10 ms: 46 us p50, 82 with the hand-off). From another
-    process it is zenoh's receive thread. The services' handlers hold their own lock at most while they publish to another
-    (estimate's, into actuate's handler), and none publishes back: no lock order inverts."""
+    process it is zenoh's receive thread. The services' handlers hold their own lock at most
+    while they publish to another (estimate's, into actuate's handler), and none publishes
+    back: no lock order inverts."""
     try:
         return zenoh.handlers.Callback(callback, indirect=False)
     except TypeError:  # a zenoh-python without the option: its own thread hand-off

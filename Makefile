@@ -26,8 +26,8 @@ browser:
 		fi; }
 
 # The demo runs the trigger this project recommends, the deadline mode on the drag clock;
-# `make demo DEMO_ARGS="--mode hardware"` runs the paper's; ARGS adds options to either.
-DEMO_ARGS ?= --mode deadline --set estimate.motion_model='"drag"'
+# `make demo DEMO_ARGS="--mode hardware"` runs the paper's trigger; ARGS adds options to either.
+DEMO_ARGS ?= --mode deadline
 demo: setup
 	$(VENV)/bin/evcatcher demo $(DEMO_ARGS) $(ARGS)
 

@@ -87,7 +87,8 @@ def _shot(runtime: FakeRuntime, shot_id: int, trigger_us: int) -> RailCommand:
 
 
 def test_one_absurd_time_costs_no_later_shot_its_precision() -> None:
-    runtime = FakeRuntime(RigConfig())
+    line = parse_config({"estimate": {"motion_model": "line"}})  # reads the straight shot exactly
+    runtime = FakeRuntime(line)
     EstimateService(runtime, rail_table=None)  # type: ignore[arg-type]
     now_us = 1_765_000_000_000_000
     # A forged trigger far in the future opens (and loses) a shot of its own...
@@ -96,7 +97,7 @@ def test_one_absurd_time_costs_no_later_shot_its_precision() -> None:
     )
     # ...and the next real shot is estimated as precisely as on a fresh service.
     command = _shot(runtime, 1, now_us)
-    fresh = FakeRuntime(RigConfig())
+    fresh = FakeRuntime(line)
     EstimateService(fresh, rail_table=None)  # type: ignore[arg-type]
     reference = _shot(fresh, 1, now_us)
     assert command.target_x_m == pytest.approx(0.01 + 0.5 * 0.3, abs=1e-6)

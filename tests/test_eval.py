@@ -9,8 +9,13 @@ import pytest
 
 from evcatcher.cli import main as cli_main
 from evcatcher.evaluate import Predictions, evaluate, label_predictions
-from shared.config import BehiSettings, load_config
+from shared.config import BehiSettings, RigConfig, load_config
 from shared.sampleset import SampleSet, save_sampleset
+
+
+def _line(*overrides: str) -> RigConfig:
+    """The paper's line model, which reads `_line_shots` (lines in time) exactly."""
+    return load_config(overrides=["estimate.motion_model='line'", *overrides])
 
 
 def _line_shots(n_shots: int = 3, n: int = 30) -> SampleSet:
@@ -36,12 +41,12 @@ def test_exact_predictions_give_zero_error_in_every_mode() -> None:
     samples = _line_shots()
     exact = Predictions(samples.x_m.copy(), np.full(len(samples), 0.001), samples.ttc_s.copy())
     for mode in ("hardware", "network_ttc"):
-        metrics = evaluate(load_config(overrides=[f"estimate.mode='{mode}'"]), samples, exact)
+        metrics = evaluate(_line(f"estimate.mode='{mode}'"), samples, exact)
         assert metrics.impact_mm.size == 3
         np.testing.assert_allclose(metrics.impact_mm, 0.0, atol=1e-9)
         np.testing.assert_allclose(metrics.collision_ms, 0.0, atol=1e-9)
         assert metrics.ball_mm.max() == 0.0
-    hardware = evaluate(load_config(), samples, exact)
+    hardware = evaluate(_line(), samples, exact)
     np.testing.assert_allclose(hardware.commit_ms, 120.0)  # the 12th BEHI
     # Per-frame metrics count only inputs before the 160 ms deadline: 16 per shot.
     assert hardware.ball_mm.size == 3 * 16
@@ -50,7 +55,7 @@ def test_exact_predictions_give_zero_error_in_every_mode() -> None:
 def test_biased_ttc_moves_the_impact_by_slope_times_bias() -> None:
     samples = _line_shots()
     late = Predictions(samples.x_m.copy(), np.full(len(samples), 0.001), samples.ttc_s + 0.02)
-    metrics = evaluate(load_config(), samples, late)
+    metrics = evaluate(_line(), samples, late)
     np.testing.assert_allclose(metrics.collision_ms, 20.0, atol=1e-6)
     np.testing.assert_allclose(metrics.impact_mm, [10.0, 6.0, 2.0], atol=1e-6)
 
@@ -58,12 +63,12 @@ def test_biased_ttc_moves_the_impact_by_slope_times_bias() -> None:
 def test_the_estimates_own_std_is_scored_against_its_error() -> None:
     samples = _line_shots()
     exact = Predictions(samples.x_m.copy(), np.full(len(samples), 0.001), samples.ttc_s.copy())
-    assert evaluate(load_config(), samples, exact).std_coverage() == "100% / 100%; 100% / 100%"
+    assert evaluate(_line(), samples, exact).std_coverage() == "100% / 100%; 100% / 100%"
     # Every TTC 20 ms late, all alike: the estimate claims an exact impact time (no spread)
     # and is 20 ms off, so no shot is within any multiple of its time std, and the two
     # fastest (10 and 6 mm off in x) are outside twice their x std.
     late = Predictions(samples.x_m.copy(), np.full(len(samples), 0.001), samples.ttc_s + 0.02)
-    metrics = evaluate(load_config(), samples, late)
+    metrics = evaluate(_line(), samples, late)
     assert (metrics.collision_z > 1e6).all()  # a std of rounding, or none
     assert metrics.std_coverage().endswith("; 0% / 0%")
     assert list(metrics.impact_z > 2) == [True, True, False]
@@ -75,9 +80,9 @@ def test_the_estimates_own_std_is_scored_against_its_error() -> None:
         noisy = Predictions(
             many.x_m.copy(), np.full(len(many), 0.001), many.ttc_s + rng.normal(0, 0.03, len(many))
         )
-        hits.extend(evaluate(load_config(), many, noisy).collision_z <= 1)
+        hits.extend(evaluate(_line(), many, noisy).collision_z <= 1)
     assert 0.55 < np.mean(hits) < 0.8
-    assert evaluate(load_config(), samples, exact).impact_z.size == 3
+    assert evaluate(_line(), samples, exact).impact_z.size == 3
 
 
 def test_label_predictions_give_the_line_its_own_floor_on_a_decelerating_ball() -> None:
@@ -93,7 +98,7 @@ def test_label_predictions_give_the_line_its_own_floor_on_a_decelerating_ball() 
     labels = label_predictions(samples)
     np.testing.assert_array_equal(labels.x_m, samples.x_m)
     np.testing.assert_array_equal(labels.ttc_s, samples.ttc_s)
-    metrics = evaluate(load_config(), samples, labels)
+    metrics = evaluate(_line(), samples, labels)
     expected = []
     for shot in range(3):
         index = np.flatnonzero(samples.shot == shot)[:12]

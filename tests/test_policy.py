@@ -28,7 +28,7 @@ from shared.config import TRIGGER_MODES, ConfigError, EstimateSettings, TriggerM
 TRIGGER_S = 1_000.0  # rig clock: far from zero on purpose
 PERIOD_S = 0.010
 IMPACT_S = 0.355  # after the trigger; TTCs stay clear of the 0.210 s threshold
-X0_M, VX_MPS = 0.05, 0.6  # impact at x = 0.263 m
+X0_M, VX_MPS = 0.05, 0.6  # impact at x = 0.263 m; a line in time (estimate.motion_model "line")
 
 
 def _rail_move_s(distance_m: float) -> float:
@@ -153,7 +153,7 @@ def test_a_wide_ttc_sigma_widens_the_estimate_but_holds_no_consistent_flight(
     """The TTC sigma floors the impact time's std (a shot's TTC errors are one error), so an
     unsure TTC on a ball moving sideways makes x_std wide; the "too uncertain" rule reads the
     predictions' own scatter, and a consistent flight still commits in every mode."""
-    config = parse_config({"estimate": {"mode": mode}})
+    config = parse_config({"estimate": {"mode": mode, "motion_model": "line"}})
     policy = make_policy(config, rail_move_s=_rail_move_s)
     sideways = [
         dataclasses.replace(p, x_m=p.x_m - 1.0 * (p.t_s - TRIGGER_S), sigma_ttc_s=0.3)
@@ -314,7 +314,9 @@ def test_confidence_commits_at_the_deadline_when_predictions_are_noisy() -> None
 
 
 def test_deadline_mode_waits_for_the_deadline_however_tight_the_estimate() -> None:
-    config = parse_config({"estimate": {"mode": "deadline", "margin_s": 0.02}})
+    config = parse_config(
+        {"estimate": {"mode": "deadline", "margin_s": 0.02, "motion_model": "line"}}
+    )
     policy = make_policy(config, rail_move_s=_rail_move_s)
     preds = _stream(30, sigma_m=0.002, seed=1)  # confident after a few (the test above)
     policy.on_trigger(TRIGGER_S)

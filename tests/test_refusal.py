@@ -31,8 +31,10 @@ def _move_s(distance_m: float) -> float:
 
 
 def _config(mode: str) -> RigConfig:
+    """`mode` on the paper's line, which reads `_flight` (a line in time) exactly."""
     config = RigConfig()
-    return config.model_copy(update={"estimate": config.estimate.model_copy(update={"mode": mode})})
+    estimate = config.estimate.model_copy(update={"mode": mode, "motion_model": "line"})
+    return config.model_copy(update={"estimate": estimate})
 
 
 def _flight(presence: list[float], *, sigma_m: float = 0.01) -> list[Prediction]:

@@ -73,6 +73,10 @@ def test_actuate_serves_its_table_and_state(tmp_path: Path) -> None:
         assert not states.items[-1].moving
 
 
+# `_predictions` is a line in time, which the paper's line model reads exactly.
+LINE = {"estimate.motion_model": '"line"'}
+
+
 def _predictions(trigger_us: int, *, n: int, ttc0_s: float, sigma_m: float) -> list[Prediction]:
     """A ball flying at 0.5 m/s in x from x = 0, impact at trigger + ttc0_s."""
     out = []
@@ -108,7 +112,9 @@ def _the_one_command(
 ) -> tuple[RailCommand, list[Prediction]]:
     """Estimate + actuate in `mode`, one shot's predictions (impact at 0.41 s): its command."""
     port = free_port()
-    overrides = local_overrides(port, ["estimate", "actuate"], **{"estimate.mode": f'"{mode}"'})
+    overrides = local_overrides(
+        port, ["estimate", "actuate"], **{"estimate.mode": f'"{mode}"'}, **LINE
+    )
     with running(overrides, tmp_path=tmp_path) as host:
         assert host.router is not None
         keys = Keys("sim")
@@ -347,6 +353,7 @@ def test_one_process_runs_the_services_together_on_one_session(tmp_path: Path) -
         port,
         ["estimate", "actuate"],
         **{"estimate.mode": '"hardware"', "hosts.local.one_process": "true"},
+        **LINE,
     )
     with running(overrides, tmp_path=tmp_path) as host:
         assert host.router is not None

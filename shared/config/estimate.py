@@ -44,14 +44,13 @@ class EstimateSettings(Settings):
     margin_s: float = Field(0.020, ge=0, le=1.0)
     # False is the paper's ablation: every prediction weighs the same.
     weighted: bool = True
-    # "line": the paper's x = b0 + b1 t; "drag" (ours): the same line on the clock on which
-    # the flight is uniform under the ball's quadratic drag (services/estimate/wls.py
-    # DragWarp): the impact is read where the ball has flown to the rail plane. "drag" has
-    # the lower impact error in every mode; "line" caught as many shots or one more in the
-    # demo (docs/perception.md), so the paper's "line" stays the default.
+    # "drag" (ours): the paper's line on the clock on which the flight is uniform under the
+    # ball's quadratic drag (services/estimate/wls.py DragWarp): the impact is read where the
+    # ball has flown to the rail plane. "line": the paper's x = b0 + b1 t. "drag" has the
+    # lower impact error in every mode and catches more over 7-20 m/s (docs/perception.md).
     # "curve" (ours): the drag clock's line plus the sideways curve that sidespin gives under
     # drag, with a prior on its curvature (services/estimate/curve.py).
-    motion_model: Literal["line", "drag", "curve"] = "line"
+    motion_model: Literal["line", "drag", "curve"] = "drag"
     # The "curve" model's prior: the std of each part of the sideways acceleration (m/s^2)
     # it assumes before the predictions show one; inf: none. 5: about what a 30 degree tilt
     # gives at the launcher's top spin and speed (2 + 5.5 m/s^2 at 40 rev/s, 13 m/s). Looser

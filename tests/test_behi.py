@@ -435,6 +435,15 @@ def test_numpy_fallback_kernels_match_the_compiled_ones() -> None:
         == 0
     )
     np.testing.assert_array_equal(out_fast, out_slow)
+    # The cells' latest times, for cells that overlap (45 x 37 to 16) and repeat (13 x 11).
+    from services.sensor.behi import CellClock
+
+    for region in ((5, 3, 45, 37), (10, 7, 13, 11), (0, 0, 64, 48)):
+        a, b = CellClock(region, 16), CellClock(region, 16)
+        kernels.scatter_cells(xy, t_us, a.origin, a.members, a.latest)
+        kernels._scatter_cells_python(xy, t_us, b.origin, b.members, b.latest)
+        np.testing.assert_array_equal(a.latest, b.latest)
+        assert (a.latest > 0).any()
 
 
 def test_compiled_and_numpy_max_pool_kernels_agree() -> None:
@@ -466,6 +475,7 @@ def test_warm_up_compiles_every_layout_the_live_pipeline_uses() -> None:
         kernels.scatter_ones,
         kernels.scatter_latest,
         kernels.any_cells,
+        kernels.scatter_cells,
     ]
     before = [len(d.signatures) for d in dispatchers]
     for window, full_view, recent_s in (

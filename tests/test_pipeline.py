@@ -191,3 +191,61 @@ def test_samples_and_sim_commands(tmp_path: Path, capsys: pytest.CaptureFixture[
     for bad in ("1:1", "0:3", "2", "a:b", "-1:1"):
         assert cli_main(["dataset", "samples", str(data), str(second), f"--shots={bad}"]) == 2
     assert "0 <= START < STOP <= 2" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [
+        {},
+        {"crop_px": (5, 3, 45, 37), "input_size_px": 16, "recent_s": [0.002, 0.007]},
+        {"crop_px": (0, 0, 64, 48), "input_size_px": 20, "full_view": True, "recent_s": 0.004},
+        {"crop_px": (10, 7, 13, 11), "input_size_px": 16, "window": "sliding"},
+        {"window": "sliding", "sliding_window_s": 0.015, "full_view": True, "recent_s": 0.003},
+    ],
+)
+def test_maxpool_channels_from_the_cells_latest_times_equal_the_resized_images(
+    changes: dict[str, object],
+) -> None:
+    """The maxpool path reads each channel from the cells' latest event times; it must give
+    exactly the BEHIs of resizing each window's pixel image, cells that overlap by a pixel,
+    crops, upsampled cells, sliding windows, recent ages and a second shot included."""
+    from services.sensor.behi import BehiAccumulator
+    from services.sensor.resize import resize_binary
+
+    settings = _settings(**changes)
+    width, height, period = 64, 48, 10_000
+    rng = np.random.default_rng(3)
+    pipeline = BehiPipeline(settings, width_px=width, height_px=height, max_count=4)
+    x0, y0, w, h = settings.crop_px
+    size = settings.input_size_px
+    for shot, trigger_us in enumerate((1_000, 90_000)):
+        n = 3_000
+        t = np.sort(rng.integers(trigger_us - 5_000, trigger_us + 45_000, n))
+        events = make_events(t, rng.integers(0, width, n), rng.integers(0, height, n), 1)
+        pipeline.trigger(shot, trigger_us)
+        plain = BehiAccumulator(width, height)
+        plain.reset(trigger_us)
+        latest = BehiAccumulator(width, height, window="sliding", window_us=100_000)
+        latest.reset(trigger_us)
+        kept = events[events["t_us"] >= trigger_us]
+        for chunk in np.array_split(kept, 7):  # batches that straddle the windows' ends
+            pipeline.feed(chunk)
+            plain.add(chunk)
+            latest.add(chunk)
+        frames = pipeline.advance(trigger_us + 4 * period)
+        assert len(frames) == 4
+        for frame in frames:
+            end = frame.end_us
+            crop = (slice(y0, y0 + h), slice(x0, x0 + w))
+            if settings.window == "since_trigger":
+                image = plain.image(end)
+            else:
+                image = latest.image(end, window_us=end - frame.start_us)
+            expected = [resize_binary(image[crop], size)]
+            if settings.full_view:
+                expected.append(resize_binary(image, size))
+            for age in settings.recent_s:
+                recent = latest.image(end, region=crop, window_us=round(age * 1e6))
+                expected.append(resize_binary(recent, size))
+            np.testing.assert_array_equal(frame.images, np.stack(expected))
+            assert frame.images[0].any()

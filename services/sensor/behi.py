@@ -27,10 +27,12 @@ from services.sensor.events import EVENT_DTYPE, Events
 from services.sensor.kernels import (
     count_off_sensor,
     index_events,
+    scatter_cells,
     scatter_latest,
     scatter_ones,
     warm_up,
 )
+from services.sensor.resize import cell_bounds
 from shared.config import BehiSettings
 from shared.errors import EvcatcherError
 
@@ -136,6 +138,46 @@ class _Batch:
     xy: npt.NDArray[np.uint32]
 
 
+class CellClock:
+    """Each cell's latest event time, for the cells a maxpool resize of one region of the
+    sensor to S x S makes (`resize.cell_bounds`): (S, S) int64.
+
+    A cell of the maxpool BEHI of the window [since, t) is on when any of its pixels saw an
+    event in it; with every event before t added (times rise), that is `latest >= since`. So
+    the BEHI of any window, the since-trigger, sliding and recent ones alike, is one compare of
+    S x S times, where resizing a pixel image reads every pixel of the region (bench_behi.py).
+    """
+
+    def __init__(self, region: tuple[int, int, int, int], size_px: int) -> None:
+        x0, y0, width, height = region
+        self.origin = np.array([x0, y0], dtype=np.int64)
+        # The cells of each of the region's rows and columns.
+        self.members = (self._members(height, size_px), self._members(width, size_px))
+        self.latest = np.full((size_px, size_px), _NO_EVENT_US, dtype=np.int64)
+
+    @staticmethod
+    def _members(source_px: int, size_px: int) -> npt.NDArray[np.intp]:
+        """(2, source_px): the first and the last cell holding each source pixel."""
+        low, high = cell_bounds(source_px, size_px)
+        pixel = np.arange(source_px)
+        first = np.searchsorted(high, pixel, side="right")
+        last = np.searchsorted(low, pixel, side="right") - 1
+        return np.ascontiguousarray(np.stack([first, last]), dtype=np.intp)
+
+    def reset(self) -> None:
+        """Forget every event."""
+        self.latest.fill(_NO_EVENT_US)
+
+    def add(self, packed_xy: npt.NDArray[np.uint32], t_us: npt.NDArray[np.int64]) -> None:
+        """Events (packed x + 65536 y, their times; in time order, after every earlier one)."""
+        scatter_cells(packed_xy, t_us, self.origin, self.members, self.latest)
+
+    def image(self, since_us: int) -> npt.NDArray[np.uint8]:
+        """(S, S) uint8 0/1: the cells with an event at or after since_us."""
+        on: npt.NDArray[np.uint8] = (self.latest >= since_us).view(np.uint8)
+        return on
+
+
 class BehiAccumulator:
     """Incremental BEHI of one W x H sensor, since a start time or over a sliding window.
 
@@ -170,6 +212,8 @@ class BehiAccumulator:
             np.full(n_px, _NO_EVENT_US, dtype=np.int64) if window == "sliding" else None
         )
         self._pending: list[_Batch] = []
+        # Cell clocks fed every applied event (`attach`).
+        self._clocks: list[CellClock] = []
         warm_up()
         # Times of applied batches that may still lie in the sliding window, for n_events.
         self._applied_t_us: list[npt.NDArray[np.int64]] = []
@@ -187,8 +231,15 @@ class BehiAccumulator:
             window_us=round(settings.sliding_window_s * 1e6),
         )
 
+    def attach(self, clock: CellClock) -> None:
+        """Feed `clock` every event as it enters the image (before the start: none), from
+        the next reset on."""
+        self._clocks.append(clock)
+
     def reset(self, start_us: int) -> None:
         """Forget every event; later images hold only events at or after start_us."""
+        for clock in self._clocks:
+            clock.reset()
         if self._seen is not None:
             self._seen.fill(0)
         if self._latest_us is not None:
@@ -241,6 +292,8 @@ class BehiAccumulator:
             # Within a batch times rise, so the last (latest) time of a pixel is the one kept.
             scatter_latest(batch.xy[:stop], t_us, self.width_px, self._latest_us)
             self._applied_t_us.append(t_us)
+        for clock in self._clocks:
+            clock.add(batch.xy[:stop], t_us)
         self._last_applied_us = int(t_us[-1])
         self._n_applied += stop
 
@@ -266,6 +319,11 @@ class BehiAccumulator:
             begin_us = self._window_start_us()
             while self._applied_t_us and int(self._applied_t_us[0][-1]) < begin_us:
                 self._applied_t_us.pop(0)
+
+    def settle(self, t_us: int) -> None:
+        """Put every event before t_us into the image (and the attached clocks), as `image`
+        does, without reading the image; later times must not be earlier."""
+        self._advance(int(t_us))
 
     def image(
         self,

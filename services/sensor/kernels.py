@@ -75,11 +75,38 @@ def _any_cells_python(
             out[r, c] = band[cols[0, c] : cols[1, c]].any()
 
 
+def _scatter_cells_python(
+    packed_xy: npt.NDArray[np.uint32],
+    t_us: npt.NDArray[np.int64],
+    origin: npt.NDArray[np.int64],
+    members: tuple[npt.NDArray[np.intp], npt.NDArray[np.intp]],
+    latest: npt.NDArray[np.int64],
+) -> None:
+    """latest[r, c] = t of each event in a region's cell (r, c), cells of a maxpool resize.
+
+    origin (2,) int64: the region's corner (x0, y0) on the sensor; members (rows, cols), (2,
+    H) and (2, W) intp: the first and last cell holding each of the region's rows and columns
+    (cells that overlap share a pixel); latest (S, S) int64. Events outside the region are
+    skipped.
+    """
+    rows, cols = members
+    x = (packed_xy & 0xFFFF).astype(np.intp) - int(origin[0])
+    y = (packed_xy >> 16).astype(np.intp) - int(origin[1])
+    inside = (x >= 0) & (x < cols.shape[1]) & (y >= 0) & (y < rows.shape[1])
+    x, y, t = x[inside], y[inside], t_us[inside]
+    # A pixel in several cells is reached by several passes: each cell keeps the latest.
+    for dr in range(int((rows[1] - rows[0]).max()) + 1):
+        row = np.minimum(rows[0, y] + dr, rows[1, y])
+        for dc in range(int((cols[1] - cols[0]).max()) + 1):
+            np.maximum.at(latest, (row, np.minimum(cols[0, x] + dc, cols[1, x])), t)
+
+
 index_events: Callable[..., int]
 count_off_sensor: Callable[..., int]
 scatter_ones: Callable[..., Any]
 scatter_latest: Callable[..., Any]
 any_cells: Callable[..., Any]
+scatter_cells: Callable[..., Any]
 
 if njit is not None:
 
@@ -134,16 +161,34 @@ if njit is not None:
                     hit |= band[x]
                 out[r, c] = hit
 
+    @njit(cache=True, nogil=True, boundscheck=False)  # type: ignore[untyped-decorator]
+    def _scatter_cells_numba(
+        packed_xy: Any, t_us: Any, origin: Any, members: Any, latest: Any
+    ) -> None:
+        rows, cols = members
+        height, width = rows.shape[1], cols.shape[1]
+        for i in range(packed_xy.shape[0]):
+            value = packed_xy[i]
+            # int64 before the subtraction: uint32 minus a signed int is a float in numba.
+            x = np.int64(value & 0xFFFF) - origin[0]
+            y = np.int64(value >> 16) - origin[1]
+            if x < 0 or x >= width or y < 0 or y >= height:
+                continue
+            for r in range(rows[0, y], rows[1, y] + 1):
+                for c in range(cols[0, x], cols[1, x] + 1):
+                    latest[r, c] = t_us[i]
+
     index_events, count_off_sensor = _index_numba, _count_off_numba
     scatter_ones, scatter_latest = _scatter_ones_numba, _scatter_latest_numba
-    any_cells = _any_cells_numba
+    any_cells, scatter_cells = _any_cells_numba, _scatter_cells_numba
 else:  # pragma: no cover
     count_off_sensor = _count_off_python
-    index_events, scatter_ones, scatter_latest, any_cells = (
+    index_events, scatter_ones, scatter_latest, any_cells, scatter_cells = (
         _index_python,
         _scatter_ones_python,
         _scatter_latest_python,
         _any_cells_python,
+        _scatter_cells_python,
     )
 
 
@@ -158,6 +203,8 @@ def warm_up() -> None:
         count_off_sensor(xy, 1, 1)
         scatter_ones(xy, 1, np.zeros(1, dtype=np.uint8))
         scatter_latest(xy, t_us, 1, np.zeros(1, dtype=np.int64))
+        one = np.zeros((2, 1), dtype=np.intp)
+        scatter_cells(xy, t_us, np.zeros(2, dtype=np.int64), (one, one), np.zeros((1, 1), np.int64))
     cells = np.array([[0], [1]], dtype=np.intp)
     frozen = np.zeros((2, 3), np.uint8)
     frozen.flags.writeable = False

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from services.sensor.behi import BehiAccumulator, BehiError, pack_behi
+from services.sensor.behi import BehiAccumulator, BehiError, CellClock, pack_behi
 from services.sensor.events import Events
 from services.sensor.resize import resize_binary
 from shared.config import BehiSettings
@@ -79,11 +79,22 @@ class BehiPipeline:
         self.accumulator = BehiAccumulator.from_settings(
             settings, width_px=width_px, height_px=height_px
         )
-        # behi.recent_s: the latest event of every pixel, for the channels of where the ball
-        # is; one sliding accumulator over the oldest age serves every age.
-        self.recent: BehiAccumulator | None = None
         self._recent_us = [round(age * 1e6) for age in settings.recent_s]
-        if self._recent_us:
+        # maxpool: every channel from the latest event time of each output cell (CellClock),
+        # updated as events enter the image, so closing a window reads S x S times instead of
+        # resizing the crop (and the sensor) pixel by pixel.
+        self._crop_clock: CellClock | None = None
+        self._full_clock: CellClock | None = None
+        self.recent: BehiAccumulator | None = None
+        if settings.resize == "maxpool":
+            self._crop_clock = CellClock(settings.crop_px, settings.input_size_px)
+            self.accumulator.attach(self._crop_clock)
+            if settings.full_view:
+                self._full_clock = CellClock((0, 0, width_px, height_px), settings.input_size_px)
+                self.accumulator.attach(self._full_clock)
+        elif self._recent_us:
+            # behi.recent_s: the latest event of every pixel, for the channels of where the
+            # ball is; one sliding accumulator over the oldest age serves every age.
             self.recent = BehiAccumulator(
                 width_px, height_px, window="sliding", window_us=self._recent_us[-1]
             )
@@ -111,6 +122,10 @@ class BehiPipeline:
             self.accumulator.add(events)
             if self.recent is not None:
                 self.recent.add(events)
+            if (end_us := self.next_end_us()) is not None:
+                # Into the image now, those of the open window: closing it then has only
+                # the last batch's events left to add.
+                self.accumulator.settle(end_us)
 
     def next_end_us(self) -> int | None:
         """When the next window closes, or None when no shot is open."""
@@ -122,23 +137,13 @@ class BehiPipeline:
         """Close every window that ends at or before now_us (all events before it were fed)."""
         frames = []
         while (end_us := self.next_end_us()) is not None and end_us <= now_us:
-            image = self.accumulator.image(end_us, copy=False)  # cropped and resized at once
-            size, mode = self.settings.input_size_px, self.settings.resize
-            channels = [resize_binary(image[self._rows, self._cols], size, mode)]
-            if self.settings.full_view:
-                channels.append(resize_binary(image, size, mode))
-            if self.recent is not None:
-                for age_us in self._recent_us:
-                    recent = self.recent.image(
-                        end_us, region=(self._rows, self._cols), window_us=age_us
-                    )
-                    channels.append(resize_binary(recent, size, mode))
-            last_us = self.accumulator.last_event_us
             window_start_us = (
                 self._trigger_us
                 if self.settings.window == "since_trigger"
                 else max(self._trigger_us, end_us - round(self.settings.sliding_window_s * 1e6))
             )
+            channels = self._channels(end_us, window_start_us)
+            last_us = self.accumulator.last_event_us
             frames.append(
                 BehiFrame(
                     shot_id=self.shot_id,
@@ -153,3 +158,26 @@ class BehiPipeline:
             )
             self._next_index += 1
         return frames
+
+    def _channels(self, end_us: int, start_us: int) -> list[npt.NDArray[np.uint8]]:
+        """The channels of the window [start_us, end_us), each (S, S) uint8 0/1."""
+        if self._crop_clock is not None:
+            self.accumulator.settle(end_us)
+            channels = [self._crop_clock.image(start_us)]
+            if self._full_clock is not None:
+                channels.append(self._full_clock.image(start_us))
+            # The recent windows start no earlier than the shot: the clocks hold none before.
+            channels += [self._crop_clock.image(end_us - age_us) for age_us in self._recent_us]
+            return channels
+        image = self.accumulator.image(end_us, copy=False)  # cropped and resized at once
+        size, mode = self.settings.input_size_px, self.settings.resize
+        channels = [resize_binary(image[self._rows, self._cols], size, mode)]
+        if self.settings.full_view:
+            channels.append(resize_binary(image, size, mode))
+        if self.recent is not None:
+            for age_us in self._recent_us:
+                recent = self.recent.image(
+                    end_us, region=(self._rows, self._cols), window_us=age_us
+                )
+                channels.append(resize_binary(recent, size, mode))
+        return channels

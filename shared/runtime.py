@@ -9,6 +9,7 @@ blocks until SIGINT/SIGTERM. The topics, with their message types, are shared/to
 
 from __future__ import annotations
 
+import gc
 import logging
 import os
 import signal
@@ -269,6 +270,24 @@ def stop_on_signals(stop: threading.Event) -> Iterator[None]:
             signal.signal(signum, handler)
 
 
+@contextmanager
+def frozen_start_up() -> Iterator[None]:
+    """Keep what start-up made (modules, the model, the session) out of Python's full
+    garbage collections while serving (gc.freeze; thawed on leaving).
+
+    The collector runs inside whichever handler allocates when its count is passed: in one
+    process (bench_pipeline.py --one-process, 60 shots) one full collection of 63-66 ms
+    would stall the shot it fell in; frozen, the full collection scans only what came after
+    and takes 0.7-0.8 ms. The young collections (0.1-0.2 ms, about every fourth BEHI) stay.
+    """
+    gc.collect()
+    gc.freeze()
+    try:
+        yield
+    finally:
+        gc.unfreeze()
+
+
 def serve_all(servings: Sequence[Serving]) -> None:
     """Announce each service, then run until SIGINT/SIGTERM or until a service sets its stop
     event: each one's tick every its tick_s, each one's stats once a second; then close every
@@ -277,7 +296,7 @@ def serve_all(servings: Sequence[Serving]) -> None:
     if any(serving.runtime.stop_event is not stop for serving in servings):
         raise ValueError("the services of one process must share one stop event")
 
-    with stop_on_signals(stop):
+    with stop_on_signals(stop), frozen_start_up():
         for serving in servings:
             serving.runtime.announce()
         start = time.monotonic()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import signal
 import threading
 
@@ -40,6 +41,8 @@ class _Runtime:
 
     def announce(self) -> None:
         self._log.append(f"announce {self._name}")
+        # While serving, what start-up made is out of the garbage collector's full passes.
+        self._log.append(f"frozen {gc.get_freeze_count() > 0}")
 
     def publish_stats(self) -> None:
         pass
@@ -81,8 +84,11 @@ def test_serving_together_stops_all_when_one_stops_and_closes_every_one() -> Non
         run_servings(servings)
     assert log == [
         "announce a",
+        "frozen True",
         "announce b",
+        "frozen True",
         "announce c",
+        "frozen True",
         "close runtime c",
         "close runtime b",
         "close runtime a",
@@ -91,6 +97,7 @@ def test_serving_together_stops_all_when_one_stops_and_closes_every_one() -> Non
         "close b",
         "close a",
     ]
+    assert gc.get_freeze_count() == 0  # thawed once the services stopped
 
 
 def test_the_services_of_one_process_share_one_stop_event() -> None:

@@ -112,6 +112,12 @@ def encode(message: Message) -> bytes:
     return packed
 
 
+def clamp(value: float, low: float, high: float) -> float:
+    """A finite float into a message field's bounds, in floats (np.clip of one value costs
+    about 4 us, this 0.3: it runs on every prediction)."""
+    return min(max(float(value), low), high)
+
+
 def _quote(value: Any) -> str:
     """repr() of a value from a payload, cut short: a hostile name must not flood the log."""
     text = repr(value)

@@ -112,3 +112,48 @@ def test_behis_that_come_while_one_is_inferred_run_as_one_batch_in_the_worker(
         assert runtime.counts.get("dropped", 0) == 0
     finally:
         runtime.stop_event.set()
+
+
+class _Outputs(_Watched):
+    """The tiny model's inputs checked, these outputs returned, one row per BEHI."""
+
+    def __init__(self, inner: Predictor, rows: list[tuple[float, ...]]) -> None:
+        super().__init__(inner)
+        self.rows = rows
+
+    def predict_full(self, inputs: Any, elapsed_s: Any = None) -> PredictionBatch:
+        self.inner.predict_full(inputs, elapsed_s)
+        x, sigma, ttc, sigma_ttc, presence = (np.array([v]) for v in self.rows.pop(0))
+        return PredictionBatch(
+            x_m=x, sigma_m=sigma, ttc_s=ttc, sigma_ttc_s=sigma_ttc, presence=presence
+        )
+
+
+def test_outputs_are_bounded_on_the_wire_and_a_non_finite_one_is_dropped(tiny_onnx: Path) -> None:
+    nan, inf = float("nan"), float("inf")
+    config = parse_config(
+        {"infer": {"model_path": str(tiny_onnx)}, "behi": {"input_size_px": TINY_SIZE_PX}}
+    )
+    runtime = FakeRuntime(config)
+    rows = [
+        (0.25, 0.01, 0.3, 0.02, 0.9),  # as it is
+        (42.0, 0.0, -55.0, 99.0, 1.5),  # each field into its bounds
+        (-25.0, 1e-9, 0.1, nan, nan),  # x to -10; no TTC sigma; a NaN presence reads as no ball
+        (-inf, 0.01, 0.3, 0.02, 0.9),  # no finite x: dropped and counted
+    ]
+    InferService(runtime, _Outputs(load_predictor(tiny_onnx, "onnx", threads=1), rows))  # type: ignore[arg-type]
+    try:
+        for index in range(4):
+            runtime.handlers[runtime.keys.behi](_behi(config, index))
+        got = [
+            (p.x_m, p.sigma_m, p.ttc_s, p.sigma_ttc_s, p.presence) for p in _predictions(runtime)
+        ]
+        assert got == [
+            (0.25, 0.01, 0.3, 0.02, 0.9),
+            (10.0, 1e-6, -10.0, 10.0, 1.0),
+            (-10.0, 1e-6, 0.1, None, 0.0),
+        ]
+        assert all(type(v) is float for row in got for v in row if v is not None)
+        assert runtime.counts == {"dropped": 1}
+    finally:
+        runtime.stop_event.set()

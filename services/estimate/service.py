@@ -33,7 +33,6 @@ import time
 from collections import deque
 from dataclasses import dataclass
 
-import numpy as np
 import zenoh
 
 from services.estimate.policy import (
@@ -54,7 +53,7 @@ from shared.messages import Estimate, Heartbeat, RailCommand, RailTable, ShotSta
 from shared.messages import Prediction as PredictionMessage
 from shared.runtime import ServiceRuntime, Serving, run_servings
 from shared.session import now_ns, wait_for_liveliness
-from shared.wire import WireError, decode
+from shared.wire import WireError, clamp, decode
 
 log = logging.getLogger("evcatcher.estimate")
 
@@ -229,11 +228,11 @@ class EstimateService:
         self._estimate_pub.put(
             Estimate(
                 shot_id=self._shot_id,
-                x_impact_m=float(np.clip(current.x_impact_m, -10, 10)),
+                x_impact_m=clamp(current.x_impact_m, -10, 10),
                 t_impact_us=self._clock.micros(self.policy.origin_s + current.t_impact_s),
                 origin_us=self._clock.micros(self.policy.origin_s),
-                b0_m=float(np.clip(current.b0_m, -100, 100)),
-                b1_mps=float(np.clip(current.b1_mps, -1000, 1000)),
+                b0_m=clamp(current.b0_m, -100, 100),
+                b1_mps=clamp(current.b1_mps, -1000, 1000),
                 std_m=current.x_std_m,
                 n_predictions=current.n,
                 committed=committed,
@@ -246,7 +245,7 @@ class EstimateService:
     def _commit(self, decision: Decision) -> None:
         estimate_ns = now_ns()
         stamps = self._last_stamps.model_copy(update={"estimate_ns": estimate_ns})
-        x_m = float(np.clip(decision.target_x_m, -10, 10))
+        x_m = clamp(decision.target_x_m, -10, 10)
         reason = f"{decision.reason}: {decision.n_predictions} predictions, std {decision.x_std_m * 1e3:.1f} mm"
         self._finished.append(self._shot_id)
         # A deadline commit records when it fell due: its deadline, or the prediction that

@@ -10,6 +10,7 @@ laptop, a cold start), never an unbounded backlog.
 from __future__ import annotations
 
 import logging
+import math
 import queue
 import threading
 
@@ -26,6 +27,7 @@ from shared.messages import Behi, Prediction
 from shared.runtime import ServiceRuntime, Serving, run_servings
 from shared.sampleset import BEHI_REPRESENTATIONS
 from shared.session import now_ns
+from shared.wire import clamp
 
 log = logging.getLogger("evcatcher.infer")
 
@@ -157,11 +159,18 @@ class InferService:
         elapsed = np.array([message.elapsed_s for message, _ in batch])
         out = self.predictor.predict_full(images, elapsed)
         done_ns = now_ns()
+        # Python floats from here: numpy's per-scalar calls cost microseconds each.
         columns = zip(
-            batch, out.x_m, out.sigma_m, out.ttc_s, out.sigma_ttc_s, out.presence, strict=True
+            batch,
+            out.x_m.tolist(),
+            out.sigma_m.tolist(),
+            out.ttc_s.tolist(),
+            out.sigma_ttc_s.tolist(),
+            out.presence.tolist(),
+            strict=True,
         )
         for (message, received_ns), x, sigma, ttc, sigma_ttc, presence in columns:
-            if not (np.isfinite(x) and np.isfinite(sigma) and np.isfinite(ttc)):
+            if not (math.isfinite(x) and math.isfinite(sigma) and math.isfinite(ttc)):
                 self.runtime.count("dropped", self.runtime.keys.prediction)
                 continue
             self._pub.put(
@@ -170,15 +179,13 @@ class InferService:
                     index=message.index,
                     t_us=message.t_us,
                     elapsed_s=message.elapsed_s,
-                    x_m=float(np.clip(x, -10, 10)),
-                    sigma_m=float(np.clip(sigma, 1e-6, 10)),
-                    ttc_s=float(np.clip(ttc, -10, 10)),
+                    x_m=clamp(x, -10, 10),
+                    sigma_m=clamp(sigma, 1e-6, 10),
+                    ttc_s=clamp(ttc, -10, 10),
                     stamps=message.stamps.model_copy(update={"predict_ns": done_ns}),
-                    sigma_ttc_s=float(np.clip(sigma_ttc, 1e-6, 10))
-                    if np.isfinite(sigma_ttc)
-                    else None,
+                    sigma_ttc_s=clamp(sigma_ttc, 1e-6, 10) if math.isfinite(sigma_ttc) else None,
                     # NaN (a broken presence output) reads as no ball: nothing commits on it.
-                    presence=float(np.clip(presence, 0, 1)) if np.isfinite(presence) else 0.0,
+                    presence=clamp(presence, 0, 1) if math.isfinite(presence) else 0.0,
                 )
             )
             self.runtime.record_latency("behi->predict", (done_ns - message.stamps.behi_ns) / 1e6)

@@ -409,3 +409,42 @@ def test_the_impact_times_std_is_what_the_ttc_sigmas_say_when_a_shot_shares_one_
     assert estimate_impact(t, x, sigma, ttc).t_std_s == pytest.approx(0.0, abs=1e-9)
     with pytest.raises(EstimateError, match="ttc_sigma"):
         estimate_impact(t, x, sigma, ttc, ttc_sigma=-sigma_ttc)
+
+
+@pytest.mark.parametrize(("weighted", "window"), [(True, 0), (False, 0), (True, 5)])
+def test_drag_refit_equals_the_batch_form_on_the_warped_clock(weighted: bool, window: int) -> None:
+    """The drag clock refits on an online estimator in floats; it must be the batch fit of the
+    same predictions on the warped clock (their TTCs moved with it), weights, TTC sigmas and
+    impact window included."""
+    from services.estimate.wls import DragImpactEstimator, DragWarp
+    from shared.config import BallSettings, LauncherSettings
+
+    warp = DragWarp.of(BallSettings(), LauncherSettings())
+    rng = np.random.default_rng(11)
+    t, x = _drag_flight(warp, impact_s=0.33, x_impact_m=-0.18, n=20)
+    sigma = rng.uniform(0.004, 0.03, t.size)
+    x = x + sigma * rng.standard_normal(t.size)
+    ttc = 0.33 - t + rng.normal(0, 0.03, t.size)
+    sigma_ttc = rng.uniform(0.01, 0.08, t.size)
+    drag = DragImpactEstimator(warp, weighted=weighted, impact_window=window, ttc_weighted=True)
+    for row in zip(t, x, sigma, ttc, sigma_ttc, strict=True):
+        assert drag.add(*(float(v) for v in row))
+    got = drag.estimate()
+    line = OnlineImpactEstimator(weighted=weighted, impact_window=window, ttc_weighted=True)
+    for row in zip(t, x, sigma, ttc, sigma_ttc, strict=True):
+        line.add(*(float(v) for v in row))
+    warped = warp.warp(t, line.estimate().t_impact_s)
+    assert [warp.at(float(v), 0.33) for v in t] == pytest.approx(warp.warp(t, 0.33), abs=1e-15)
+    expected = estimate_impact(
+        warped,
+        x,
+        sigma,
+        t + ttc - warped,
+        weighted=weighted,
+        impact_window=window,
+        ttc_weight=sigma_ttc**-2,
+        ttc_sigma=sigma_ttc,
+    )
+    for field in ("x_impact_m", "t_impact_s", "b0_m", "b1_mps", "x_std_m", "t_std_s"):
+        assert getattr(got, field) == pytest.approx(getattr(expected, field), rel=1e-9, abs=1e-12)
+    assert got.n == expected.n == 20

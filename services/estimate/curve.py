@@ -155,7 +155,7 @@ class CurveImpactEstimator(RefittingEstimator):
         """The curve's estimate at the impact time; EstimateError if not `ready`."""
         line = self._line.estimate()
         impact_s = line.t_impact_s
-        t, x, sigma, _, _, _ = (np.array(column) for column in zip(*self._rows, strict=True))
+        t, x, sigma = (np.array([row[k] for row in self._rows]) for k in range(3))
         w = self._warp.warp(t, impact_s)
         square, grown = curve_basis(w, impact_s, warp=self._warp)
         end = curve_basis(np.array([impact_s]), impact_s, warp=self._warp)

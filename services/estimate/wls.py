@@ -530,7 +530,7 @@ class RefittingEstimator:
     """`OnlineImpactEstimator`'s interface for the motion models that refit every accepted
     prediction when asked for an estimate (the drag clock, the curve): the online line keeps
     the accepted predictions' checks, counts and impact time; `_rows` keeps the predictions
-    (t_s, x_m, sigma_m, ttc_s and the TTC's weight in the impact time) to refit. The warp
+    (t_s, x_m, sigma_m, ttc_s and the TTC's sigma) to refit. The warp
     keeps the order of the times, so their spread, which makes the line ready, survives it.
     """
 
@@ -538,9 +538,8 @@ class RefittingEstimator:
         self._line = OnlineImpactEstimator(
             weighted=weighted, impact_window=impact_window, ttc_weighted=ttc_weighted
         )
-        # (t_s, x_m, sigma_m, ttc_s, the TTC's weight in the impact time, its sigma or 0) per
-        # prediction.
-        self._rows: list[tuple[float, float, float, float, float, float]] = []
+        # (t_s, x_m, sigma_m, ttc_s, sigma_ttc_s or None) per accepted prediction.
+        self._rows: list[tuple[float, float, float, float, float | None]] = []
 
     def reset(self) -> None:
         """Forget every prediction (a new shot)."""
@@ -573,9 +572,7 @@ class RefittingEstimator:
         """Take one prediction (as `OnlineImpactEstimator.add`); False if it was rejected."""
         if not self._line.add(t_s, x_m, sigma_m, ttc_s, sigma_ttc_s):
             return False
-        self._rows.append(
-            (t_s, x_m, sigma_m, ttc_s, self._line.ttc_weight(sigma_ttc_s), ttc_sigma(sigma_ttc_s))
-        )
+        self._rows.append((t_s, x_m, sigma_m, ttc_s, sigma_ttc_s))
         return True
 
 
@@ -608,8 +605,7 @@ class DragImpactEstimator(RefittingEstimator):
         impact_s = self._line.estimate().t_impact_s
         refit = self._refit
         refit.reset()
-        # Each row's TTC sigma is kept floored (`ttc_sigma`), which gives it the same weight.
-        for t, x, sigma, ttc, _, sigma_ttc in self._rows:
+        for t, x, sigma, ttc, sigma_ttc in self._rows:
             warped = self._warp.at(t, impact_s)
             # ttc moved with the clock, so that mean(w + ttc') is still T.
             refit.add(warped, x, sigma, t + ttc - warped, sigma_ttc)

@@ -500,6 +500,7 @@ def test_the_demo_reports_the_estimates_error_and_the_rails_reach_apart() -> Non
     assert "estimate error (estimated vs true impact): 18.0 +- 2.0 mm (n=2)" in summary, summary
     assert f"within +-{reach * 1e3:.0f} mm; 1 of 2 shots beyond it" in summary, summary
     assert "deadline -> command" not in summary  # no deadline commits
+    assert "wait for the rail's deadline" not in summary
 
 
 def test_the_demo_reports_how_long_after_its_deadline_a_deadline_commit_went_out() -> None:
@@ -511,6 +512,8 @@ def test_the_demo_reports_how_long_after_its_deadline_a_deadline_commit_went_out
     ]
     summary = _summary(logs, RigConfig(), seed=1)
     assert "latency last event -> command: p50 2.00 ms" in summary, summary
+    # The wait for the deadline is in the first figure: it says so, and where to look.
+    assert "(with the wait for the rail's deadline: deadline -> command below)" in summary
     assert "deadline -> command (1 deadline commits): p50 0.50 ms, p99 0.50 ms" in summary
 
 

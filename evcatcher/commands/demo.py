@@ -309,13 +309,6 @@ def _summary(logs: list[ShotLog], config: RigConfig, *, seed: int) -> str:
         f"rail reach: the net covers true impacts within +-{reach * 1e3:.0f} mm; "
         f"{beyond} of {len(truths)} shots beyond it"
     )
-    if latency.size and commit.size:
-        lines.append(f"commit after trigger: {np.median(commit):.0f} ms median")
-        lines.append(
-            f"latency last event -> command: p50 {np.percentile(latency, 50):.2f} ms, "
-            f"p99 {np.percentile(latency, 99):.2f} ms"
-        )
-        lines.append(f"  per stage, p50: {_stage_medians([log.command for log in logs])}")
     late = np.array(
         [
             (log.command.stamps.command_ns - log.command.stamps.due_ns) / 1e6
@@ -323,6 +316,18 @@ def _summary(logs: list[ShotLog], config: RigConfig, *, seed: int) -> str:
             if log.command and log.command.stamps.due_ns
         ]
     )
+    if latency.size and commit.size:
+        lines.append(f"commit after trigger: {np.median(commit):.0f} ms median")
+        lines.append(
+            f"latency last event -> command: p50 {np.percentile(latency, 50):.2f} ms, "
+            f"p99 {np.percentile(latency, 99):.2f} ms"
+            + (
+                " (with the wait for the rail's deadline: deadline -> command below)"
+                if late.size
+                else ""
+            )
+        )
+        lines.append(f"  per stage, p50: {_stage_medians([log.command for log in logs])}")
     if late.size:
         # A deadline commit is due at its deadline (or at the prediction that found it passed),
         # which last event -> command does not see: how long after that it went out.

@@ -34,6 +34,8 @@ SPEC_KEY = "evcatcher.spec"
 BEHI_KEY = "evcatcher.behi"
 # The sigma calibration (Calibration JSON), when the checkpoint has one.
 CALIBRATION_KEY = "evcatcher.calibration"
+# The sigmas of a model without one, as the network gives them (built once: a BEHI's time).
+_UNCALIBRATED = Calibration()
 INPUT_NAME = "inputs"
 ELAPSED_NAME = "elapsed_s"
 OUTPUT_NAME = "prediction"
@@ -107,7 +109,7 @@ class Predictor(ABC):
         else:
             out = self._run(np.ascontiguousarray(batch, dtype=np.float32), elapsed)
             columns = np.asarray(out, dtype=np.float64)
-        scale = self.calibration or Calibration()
+        scale = self.calibration or _UNCALIBRATED
         n = columns.shape[0]
         if columns.shape[1] >= 5:
             sigma_ttc = scale.ttc_sigma(columns[:, 3])

@@ -10,6 +10,7 @@ their uncertainty circles over time for a few shots, and error histograms.
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from pathlib import Path
 
@@ -73,6 +74,7 @@ def eval_report(
     main_rows = [HEADER, "|---|---|---|---|---|"]
     ablation: list[str] = []
     motion_rows: list[str] = []
+    budget_rows: list[str] = []
     trigger_rows: list[str] = []
     images: list[str] = []
     floors_done: set[tuple[bytes, bytes, bytes]] = set()  # shots whose label rows are written
@@ -108,6 +110,7 @@ def eval_report(
         )
         motion_rows += _motion_rows(base, samples, predictions, name=name, move_s=move_s)
         motion_rows += _floor_rows(base, samples, samples_path, floors_done, move_s=move_s)
+        budget_rows += _budget_rows(base, samples, predictions, name=name, move_s=move_s)
         trigger_rows += _trigger_rows(samples, per_mode, name=name, paper_behi=paper_behi)
         images += _plots(
             out, f"{len(images) // 2 + 1}-{samples.representation}", samples, predictions, hw
@@ -135,6 +138,17 @@ def eval_report(
         '| model | mode | line (`estimate.motion_model = "line"`) | drag (ours) | curve (ours) |',
         "|---|---|---|---|---|",
         *motion_rows,
+        "",
+        "## Where the impact error comes from (impact location, mm)",
+        "",
+        f"The configured motion model ({base.estimate.motion_model!r}); each column swaps the"
+        " network's x or TTC for the labels' (the network's sigmas kept): a column close to the"
+        " first says that part costs little, one close to the last says it is the error.",
+        "",
+        "| model | mode | network's x and TTC | true TTC (network's x) | true x (network's TTC)"
+        " | true x and TTC |",
+        "|---|---|---|---|---|---|",
+        *budget_rows,
         "",
         "## Trigger modes",
         "",
@@ -263,6 +277,36 @@ def _motion_rows(
                 else f"{errors.mean():.1f} +- {errors.std():.1f} (median {np.median(errors):.0f}, "
                 f"<= 100 mm {np.mean(errors <= 100):.0%}, {errors.size} shots)"
             )
+        rows.append(f"| {name} | {mode} | " + " | ".join(cells) + " |")
+    return rows
+
+
+def _budget_rows(
+    base: RigConfig,
+    samples: SampleSet,
+    predictions: Predictions,
+    *,
+    name: str,
+    move_s: Callable[[float], float],
+) -> list[str]:
+    """One row per trigger mode: the impact error with the network's predictions, then with
+    its TTC, its x or both swapped for the labels'."""
+    labels = label_predictions(samples)
+    variants = (
+        predictions,
+        dataclasses.replace(predictions, ttc_s=labels.ttc_s),
+        dataclasses.replace(predictions, x_m=labels.x_m),
+        dataclasses.replace(predictions, x_m=labels.x_m, ttc_s=labels.ttc_s),
+    )
+    rows = []
+    for mode in TRIGGER_MODES:
+        config = base.model_copy(
+            update={"estimate": base.estimate.model_copy(update={"mode": mode})}
+        )
+        cells = []
+        for variant in variants:
+            errors = evaluate(config, samples, variant, rail_move_s=move_s).impact_mm
+            cells.append("-" if errors.size == 0 else f"{errors.mean():.1f} ({errors.size})")
         rows.append(f"| {name} | {mode} | " + " | ".join(cells) + " |")
     return rows
 

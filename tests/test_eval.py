@@ -9,6 +9,9 @@ import pytest
 
 from evcatcher.cli import main as cli_main
 from evcatcher.evaluate import Predictions, evaluate, label_predictions
+from evcatcher.report import _budget_rows
+from services.actuate.records import PositionRecords
+from services.estimate.policy import rail_move_time
 from shared.config import BehiSettings, RigConfig, load_config
 from shared.sampleset import SampleSet, save_sampleset
 
@@ -125,6 +128,7 @@ def test_eval_command_writes_the_report(
         "## Perception",
         "## Uncertainty ablation",
         "## Motion model",
+        "## Where the impact error comes from",
         "## Trigger modes",
         "19.000 +- 14.878",
         "| confidence |",
@@ -155,3 +159,19 @@ def test_eval_command_writes_the_report(
         )
         == 2
     )
+
+
+def test_error_budget_swaps_the_networks_x_and_ttc_for_the_labels() -> None:
+    config = _line()
+    samples = _line_shots()
+    labels = label_predictions(samples)
+    # A network whose TTC is exact and whose x is 30 mm off: swapping in the true TTC changes
+    # nothing, swapping in the true x removes the whole error.
+    off = Predictions(labels.x_m + 0.03, labels.sigma_m, labels.ttc_s)
+    move_s = rail_move_time(PositionRecords(config.rail).table())
+    rows = _budget_rows(config, samples, off, name="m", move_s=move_s)
+    assert len(rows) == 4  # one per trigger mode
+    hardware = next(row for row in rows if row.startswith("| m | hardware |"))
+    cells = [cell.strip() for cell in hardware.split("|")[3:7]]
+    assert cells[0] == cells[1] == "30.0 (3)"
+    assert cells[2] == cells[3] == "0.0 (3)"

@@ -326,12 +326,58 @@ def test_deadline_mode_waits_for_the_deadline_however_tight_the_estimate() -> No
     assert decision.reason == "deadline"
     deadline = TRIGGER_S + IMPACT_S - _rail_move_s(X0_M + VX_MPS * IMPACT_S) - 0.02
     # The deadline of the (noisy) estimate is within a millisecond of the true one, and the
-    # first prediction at or after it commits, on every prediction before it.
+    # last prediction before it commits (the next BEHI closes after it), on every prediction
+    # before it.
     assert isinstance(policy, ConfidencePolicy)
     assert policy.deadline_s == pytest.approx(deadline, abs=0.001)
-    assert preds[index].t_s >= policy.deadline_s
-    assert preds[index - 1].t_s < deadline + 0.002
+    assert preds[index].t_s < policy.deadline_s <= preds[index].t_s + PERIOD_S
+    assert decision.commit_time_s == decision.due_s == preds[index].t_s
     assert decision.n_predictions == index + 1
+
+
+@pytest.mark.parametrize("mode", ["deadline", "confidence"])
+def test_the_last_prediction_before_the_deadline_sends_what_the_deadline_would(mode: str) -> None:
+    # Predictions that never make the confidence mode confident: both modes wait for the
+    # deadline. The tick at the deadline (a policy that does not know the BEHIs' period)
+    # commits the same estimate as the last prediction before it, only later.
+    settings = EstimateSettings(mode=mode, margin_s=0.02, motion_model="line", commit_std_m=1e-6)
+    preds = _stream(30, sigma_m=0.01, seed=4)
+    early = TRIGGER_POLICIES[mode](settings, rail_move_s=_rail_move_s, period_s=PERIOD_S)
+    late = TRIGGER_POLICIES[mode](settings, rail_move_s=_rail_move_s)
+    assert isinstance(early, ConfidencePolicy)
+    assert isinstance(late, ConfidencePolicy)
+    early.on_trigger(TRIGGER_S)
+    late.on_trigger(TRIGGER_S)
+    [(index, sent)] = _feed(early, preds)
+    assert _feed(late, preds[: index + 1]) == []  # the deadline has not come yet
+    assert late.deadline_s is not None
+    assert late.deadline_s == early.deadline_s
+    at_deadline = late.on_tick(late.deadline_s)
+    assert isinstance(at_deadline, Decision)
+    assert sent.reason == at_deadline.reason == "deadline"
+    assert (sent.x_impact_m, sent.n_predictions) == (at_deadline.x_impact_m, index + 1)
+    assert late.deadline_s - PERIOD_S <= sent.commit_time_s < at_deadline.commit_time_s
+
+
+def test_a_prediction_that_arrived_late_expects_the_next_as_late() -> None:
+    # Predictions that reach the policy 9.9 ms after their BEHI closed: the next one would
+    # come 19.9 ms after this one's close, so the commit comes one prediction earlier than
+    # with predictions that arrive as their BEHI closes.
+    settings = EstimateSettings(mode="deadline", margin_s=0.02, motion_model="line")
+    preds = _stream(30, sigma_m=0.002, seed=1)
+    commits = {}
+    for lag_s in (0.0, 0.0099):
+        policy = DeadlinePolicy(settings, rail_move_s=_rail_move_s, period_s=PERIOD_S)
+        policy.on_trigger(TRIGGER_S)
+        for index, pred in enumerate(preds):
+            outcome = policy.on_prediction(pred, received_s=pred.t_s + lag_s)
+            if outcome is not None:
+                assert isinstance(outcome, Decision)
+                assert policy.deadline_s is not None
+                assert pred.t_s < policy.deadline_s <= pred.t_s + PERIOD_S + lag_s
+                commits[lag_s] = index
+                break
+    assert commits[0.0099] == commits[0.0] - 1
 
 
 def test_confidence_deadline_without_ticks() -> None:

@@ -19,6 +19,11 @@ when the impact estimate is good enough, or can wait no longer. Four modes
 - `deadline` (ours): commit at that deadline, never before: every prediction the rail can
   still wait for goes into the estimate.
 
+Both deadline modes commit at the last prediction before the deadline, when the next one
+(its BEHI one `behi.period_s` later, as late to arrive as this one) would come after it: the
+commit at the deadline would send the same estimate, later. A deadline reached with no
+prediction in that last period (a BEHI dropped, a late one) commits when it falls due.
+
 The contract: each call that lets something happen (`on_prediction`, `on_tick`) returns the
 shot's outcome, if it has one: a `Decision` (commit: send the rail there, with the estimate
 it rests on), a `GiveUp` (the shot is over without a move, with the reason for the safe
@@ -132,7 +137,8 @@ class Decision:
     """The committed rail command: where and when the ball arrives, and how sure we are.
 
     `t_impact_s`, `commit_time_s` and `due_s` (when the decision fell due: the deadline for
-    a commit at the deadline, else the commit itself) are on the rig clock; `n_predictions`
+    a commit at the deadline, else the commit itself, the last prediction before the deadline
+    included) are on the rig clock; `n_predictions`
     counts the accepted predictions the estimate rests on. `x_impact_m` is the estimate itself (what the
     evaluation scores), `target_x_m` where the rail is sent: the estimate clipped to the
     rail's span.
@@ -572,7 +578,7 @@ class NetworkTtcPolicy(ShotPolicy):
 
 class ConfidencePolicy(ShotPolicy):
     """Commit when the estimate is tight enough (`_commits_when_confident`), or at the rail's
-    deadline.
+    deadline (at the last prediction before it, given `period_s`, the BEHIs' period).
 
     rail_move_s(distance_m) is the rail's rest-to-rest move time from the centre over
     distance_m (the actuate service's closed-form S-curve time); it should clip the
@@ -590,8 +596,10 @@ class ConfidencePolicy(ShotPolicy):
         rail_move_s: Callable[[float], float],
         reach: RailReach | None = None,
         warp: DragWarp | None = None,
+        period_s: float | None = None,
     ) -> None:
         self._rail_move_s = rail_move_s
+        self._period_s = period_s
         super().__init__(settings, reach=reach, warp=warp)
 
     @classmethod
@@ -607,7 +615,13 @@ class ConfidencePolicy(ShotPolicy):
             raise TypeError(
                 f"estimate.mode {config.estimate.mode!r} needs the rail's move time (rail_move_s)"
             )
-        return cls(config.estimate, rail_move_s=rail_move_s, reach=reach, warp=warp)
+        return cls(
+            config.estimate,
+            rail_move_s=rail_move_s,
+            reach=reach,
+            warp=warp,
+            period_s=config.behi.period_s,
+        )
 
     def reset(self) -> None:
         super().reset()
@@ -638,12 +652,27 @@ class ConfidencePolicy(ShotPolicy):
         return None if self._latest is None else self._deadline_s
 
     def _at_deadline(self, now_s: float, *, on_message: bool) -> Decision | None:
-        if self._latest is None or self._deadline_s is None or now_s < self._deadline_s:
+        if self._latest is None or self._deadline_s is None:
+            return None
+        if on_message and now_s < self._deadline_s and self._last_before_deadline(now_s):
+            # No prediction can come in before the deadline: the commit at the deadline would
+            # send this same estimate, so it goes now, and the rail has that time more.
+            return self._commit(self._latest, now_s, "deadline", due_s=now_s)
+        if now_s < self._deadline_s:
             return None
         # A tick commits a deadline that fell due at its time; a prediction that moves the
         # deadline to before itself makes the commit due when that prediction's BEHI closed.
         due_s = max(self._deadline_s, now_s) if on_message else self._deadline_s
         return self._commit(self._latest, now_s, "deadline", due_s=due_s)
+
+    def _last_before_deadline(self, now_s: float) -> bool:
+        """Whether the next prediction is due after the deadline: its BEHI closes one period
+        after this one's (now_s) and reaches the policy as late after its close as this one
+        did (`received_s`)."""
+        if self._period_s is None or self._deadline_s is None:
+            return False
+        lag_s = max(self._last_input_s - now_s, 0.0)
+        return now_s + self._period_s + lag_s >= self._deadline_s
 
     def _deadline(self, estimate: ImpactEstimate) -> float:
         distance_m = abs(estimate.x_impact_m)

@@ -437,7 +437,7 @@ def test_eval_refuses_an_output_it_cannot_write_before_loading_anything(
 def _shot(
     shot_id: int, *, true_x_m: float, est_x_m: float, caught: bool, due_ns: int = 0
 ) -> ShotLog:
-    stamps = Stamps(event_ns=1_000_000, command_ns=3_000_000, due_ns=due_ns)
+    stamps = Stamps(event_ns=1_000_000, predict_ns=1_800_000, command_ns=3_000_000, due_ns=due_ns)
     log = ShotLog(shot_id)
     log.truth = ShotTruth(
         shot_id=shot_id,
@@ -499,7 +499,7 @@ def test_the_demo_reports_the_estimates_error_and_the_rails_reach_apart() -> Non
     summary = _summary(logs, config, seed=1)
     assert "estimate error (estimated vs true impact): 18.0 +- 2.0 mm (n=2)" in summary, summary
     assert f"within +-{reach * 1e3:.0f} mm; 1 of 2 shots beyond it" in summary, summary
-    assert "deadline -> command" not in summary  # no deadline commits
+    assert "deadline" not in summary  # no deadline commits
     assert "wait for the rail's deadline" not in summary
 
 
@@ -507,14 +507,27 @@ def test_the_demo_reports_how_long_after_its_deadline_a_deadline_commit_went_out
     from evcatcher.commands.demo import _summary
 
     logs = [
+        # Due at its deadline, after its last prediction was out: it waited for it.
         _shot(0, true_x_m=0.1, est_x_m=0.1, caught=True, due_ns=2_500_000),
-        _shot(1, true_x_m=0.1, est_x_m=0.1, caught=True),  # committed on a prediction
+        # Due when its last prediction's BEHI closed: the last one before the deadline.
+        _shot(1, true_x_m=0.1, est_x_m=0.1, caught=True, due_ns=1_000_000),
+        _shot(2, true_x_m=0.1, est_x_m=0.1, caught=True),  # committed on a count or a TTC
     ]
     summary = _summary(logs, RigConfig(), seed=1)
-    assert "latency last event -> command: p50 2.00 ms" in summary, summary
     # The wait for the deadline is in the first figure: it says so, and where to look.
-    assert "(with the wait for the rail's deadline: deadline -> command below)" in summary
-    assert "deadline -> command (1 deadline commits): p50 0.50 ms, p99 0.50 ms" in summary
+    assert (
+        "latency last event -> command: p50 2.00 ms, p99 2.00 ms (1 of them with the wait for "
+        "the rail's deadline: deadline -> command below)" in summary
+    ), summary
+    assert (
+        "deadline commits: 2, 1 at the last prediction before the deadline; the other 1 at the "
+        "deadline, deadline -> command: p50 0.50 ms, p99 0.50 ms" in summary
+    ), summary
+    on_time = _summary(logs[1:], RigConfig(), seed=1)
+    assert "wait for the rail's deadline" not in on_time
+    assert "deadline commits: 1, 1 at the last prediction before the deadline" in (
+        on_time.splitlines()
+    )
 
 
 # -- 7. no listening beyond loopback without TLS and logins ---------------------------------

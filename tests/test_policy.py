@@ -360,24 +360,28 @@ def test_the_last_prediction_before_the_deadline_sends_what_the_deadline_would(m
 
 
 def test_a_prediction_that_arrived_late_expects_the_next_as_late() -> None:
-    # Predictions that reach the policy 9.9 ms after their BEHI closed: the next one would
-    # come 19.9 ms after this one's close, so the commit comes one prediction earlier than
-    # with predictions that arrive as their BEHI closes.
+    # Predictions that reach the policy 9.9 ms after their BEHI closed (all of them, or only
+    # the shot's first): the next one may come 19.9 ms after this one's close, so the commit
+    # comes one prediction earlier than with predictions that arrive as their BEHI closes.
     settings = EstimateSettings(mode="deadline", margin_s=0.02, motion_model="line")
     preds = _stream(30, sigma_m=0.002, seed=1)
     commits = {}
-    for lag_s in (0.0, 0.0099):
+    for name, lags_s in (
+        ("on time", [0.0] * len(preds)),
+        ("late", [0.0099] * len(preds)),
+        ("first late", [0.0099] + [0.0] * (len(preds) - 1)),
+    ):
         policy = DeadlinePolicy(settings, rail_move_s=_rail_move_s, period_s=PERIOD_S)
         policy.on_trigger(TRIGGER_S)
-        for index, pred in enumerate(preds):
+        for index, (pred, lag_s) in enumerate(zip(preds, lags_s, strict=True)):
             outcome = policy.on_prediction(pred, received_s=pred.t_s + lag_s)
             if outcome is not None:
                 assert isinstance(outcome, Decision)
                 assert policy.deadline_s is not None
-                assert pred.t_s < policy.deadline_s <= pred.t_s + PERIOD_S + lag_s
-                commits[lag_s] = index
+                assert pred.t_s < policy.deadline_s <= pred.t_s + PERIOD_S + max(lags_s)
+                commits[name] = index
                 break
-    assert commits[0.0099] == commits[0.0] - 1
+    assert commits["late"] == commits["first late"] == commits["on time"] - 1
 
 
 def test_confidence_deadline_without_ticks() -> None:

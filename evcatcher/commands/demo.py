@@ -309,31 +309,34 @@ def _summary(logs: list[ShotLog], config: RigConfig, *, seed: int) -> str:
         f"rail reach: the net covers true impacts within +-{reach * 1e3:.0f} mm; "
         f"{beyond} of {len(truths)} shots beyond it"
     )
-    late = np.array(
-        [
-            (log.command.stamps.command_ns - log.command.stamps.due_ns) / 1e6
-            for log in logs
-            if log.command and log.command.stamps.due_ns
-        ]
-    )
+    # Deadline commits: at the last prediction before the deadline (due when that one's BEHI
+    # closed), or, where none came in that last period, at the deadline itself, after the
+    # last prediction was out: a wait that last event -> command includes.
+    due = [log.command.stamps for log in logs if log.command and log.command.stamps.due_ns]
+    late = np.array([(s.command_ns - s.due_ns) / 1e6 for s in due if s.due_ns > s.predict_ns])
     if latency.size and commit.size:
         lines.append(f"commit after trigger: {np.median(commit):.0f} ms median")
         lines.append(
             f"latency last event -> command: p50 {np.percentile(latency, 50):.2f} ms, "
             f"p99 {np.percentile(latency, 99):.2f} ms"
             + (
-                " (with the wait for the rail's deadline: deadline -> command below)"
+                f" ({late.size} of them with the wait for the rail's deadline: deadline -> "
+                "command below)"
                 if late.size
                 else ""
             )
         )
         lines.append(f"  per stage, p50: {_stage_medians([log.command for log in logs])}")
-    if late.size:
-        # A deadline commit is due at its deadline (or at the prediction that found it passed),
-        # which last event -> command does not see: how long after that it went out.
+    if due:
         lines.append(
-            f"deadline -> command ({late.size} deadline commits): "
-            f"p50 {np.percentile(late, 50):.2f} ms, p99 {np.percentile(late, 99):.2f} ms"
+            f"deadline commits: {len(due)}, {len(due) - late.size} at the last prediction "
+            "before the deadline"
+            + (
+                f"; the other {late.size} at the deadline, deadline -> command: "
+                f"p50 {np.percentile(late, 50):.2f} ms, p99 {np.percentile(late, 99):.2f} ms"
+                if late.size
+                else ""
+            )
         )
     lost = n - sum(1 for log in logs if log.result)
     if lost:

@@ -20,7 +20,7 @@ when the impact estimate is good enough, or can wait no longer. Four modes
   still wait for goes into the estimate.
 
 Both deadline modes commit at the last prediction before the deadline, when the next one
-(its BEHI one `behi.period_s` later, as late to arrive as this one) would come after it: the
+(its BEHI one `behi.period_s` later, as late to arrive as the shot's latest) would come after it: the
 commit at the deadline would send the same estimate, later. A deadline reached with no
 prediction in that last period (a BEHI dropped, a late one) commits when it falls due.
 
@@ -627,6 +627,8 @@ class ConfidencePolicy(ShotPolicy):
         super().reset()
         self._latest: ImpactEstimate | None = None
         self._deadline_s: float | None = None
+        # The longest a prediction of this shot took from its BEHI's close to the policy.
+        self._lag_s = 0.0
 
     @property
     def deadline_s(self) -> float | None:
@@ -637,6 +639,9 @@ class ConfidencePolicy(ShotPolicy):
         # Fewer than min_predictions neither commit nor set the deadline: a line through
         # the first two or three noisy points can extrapolate metres off and call "too late".
         enough = self._estimator.n >= self._settings.min_predictions
+        # At most a period: a later one says the clocks disagree or the stream is behind,
+        # and waiting no longer than a period loses no more than one prediction.
+        self._lag_s = min(max(self._lag_s, self._last_input_s - pred.t_s), self._period_s or 0.0)
         estimate = self.current_estimate() if accepted and enough else None
         if estimate is not None:
             self._latest = estimate
@@ -667,12 +672,11 @@ class ConfidencePolicy(ShotPolicy):
 
     def _last_before_deadline(self, now_s: float) -> bool:
         """Whether the next prediction is due after the deadline: its BEHI closes one period
-        after this one's (now_s) and reaches the policy as late after its close as this one
-        did (`received_s`)."""
+        after this one's (now_s) and reaches the policy as late after its close as the
+        latest of this shot's predictions did (`received_s`)."""
         if self._period_s is None or self._deadline_s is None:
             return False
-        lag_s = max(self._last_input_s - now_s, 0.0)
-        return now_s + self._period_s + lag_s >= self._deadline_s
+        return now_s + self._period_s + self._lag_s >= self._deadline_s
 
     def _deadline(self, estimate: ImpactEstimate) -> float:
         distance_m = abs(estimate.x_impact_m)

@@ -94,6 +94,23 @@ def test_a_few_predictions_taken_for_a_ball_commit_nothing(mode: str) -> None:
     assert reason.startswith("no ball seen")
 
 
+@pytest.mark.parametrize("mode", TRIGGER_MODES)
+def test_a_shot_the_network_is_split_on_commits_nothing(mode: str) -> None:
+    # Every other prediction taken for a ball, the others not: after each, half or more showed
+    # no ball. A network that cannot tell is no ground for a move.
+    decisions, reason = _run(mode, _flight([0.1, 0.9] * 15, sigma_m=0.0001))
+    assert decisions == 0
+    assert reason.startswith("no ball seen")
+
+
+def test_the_hardware_mode_commits_with_one_prediction_more_for_the_ball_than_against() -> None:
+    # 12 BEHIs: 6 against 6 is given up, 7 against 5 commits.
+    for presence, commits in (([0.1, 0.9] * 6, False), ([0.1, 0.9] * 5 + [0.9, 0.9], True)):
+        decisions, reason = _run("hardware", _flight(presence, sigma_m=0.0001))
+        assert decisions == int(commits), presence
+        assert commits or reason.startswith("no ball seen: 6 of 12 predictions")
+
+
 def test_a_flight_with_a_missed_first_behi_still_commits_where_it_did() -> None:
     # The ball not yet seen in the first BEHI of a shot (it is leaving the launcher).
     presence = [0.2] + [0.9] * 11

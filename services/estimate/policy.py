@@ -53,8 +53,8 @@ there, and what makes such estimates is an input that is not an incoming ball (a
 read as a ball at the rail).
 
 A prediction whose `presence` (the network's probability that it sees an incoming ball) is
-below `min_presence` is taken but left out of the estimate. A shot where most predictions
-showed no ball, or fewer than `min_predictions` did, never commits: it is given up, its
+below `min_presence` is taken but left out of the estimate. A shot where half or more of the
+predictions showed no ball, or fewer than `min_predictions` showed one, never commits: it is given up, its
 `GiveUp` flagged `no_ball` with a reason that starts "no ball seen" (the service then sends
 the safe command with it).
 
@@ -307,12 +307,14 @@ class ShotPolicy(ABC):
 
     @property
     def no_ball_seen(self) -> bool:
-        """Whether most of the open shot's predictions, or all but min_predictions - 1 of
-        them, showed no incoming ball (presence below min_presence)."""
+        """Whether half or more of the open shot's predictions, or all but
+        min_predictions - 1 of them, showed no incoming ball (presence below min_presence).
+        Half is enough: a network that cannot tell is no ground for a move (a still scene's
+        window whose presence hovered at 0.5 tied 14 to 14 at its deadline)."""
         if self._n_absent == 0:
             return False
         present = self._n_received - self._n_absent
-        return 2 * self._n_absent > self._n_received or present < self._settings.min_predictions
+        return 2 * self._n_absent >= self._n_received or present < self._settings.min_predictions
 
     @property
     def n_abandoned(self) -> int:

@@ -220,8 +220,10 @@ def test_deadline_mode_commits_at_the_rails_deadline_over_the_wire(tmp_path: Pat
     command, predictions = _the_one_command(tmp_path, "deadline", n=40, sigma_m=0.0001)
     trigger_us = predictions[0].t_us - 10_000
     issued_s = (command.issued_us - trigger_us) / 1e6
-    # Committed on the first prediction or 5 ms tick at or after the deadline.
-    assert deadline_s <= issued_s < deadline_s + 0.012, (issued_s, deadline_s)
+    # Committed with the last prediction that can come before the deadline (the next one is
+    # expected a period later, as late after its time as these came: at most a period more),
+    # or, where that one was expected in time and did not come, by the timer at the deadline.
+    assert deadline_s - 0.020 <= issued_s < deadline_s + 0.012, (issued_s, deadline_s)
     assert command.target_x_m == pytest.approx(0.205, abs=1e-6)
     # The rail is told when the ball is due, so it holds the target until then.
     assert command.hold_s == pytest.approx(0.41 - issued_s, abs=1e-6)

@@ -224,6 +224,11 @@ def test_deadline_mode_commits_at_the_rails_deadline_over_the_wire(tmp_path: Pat
     # expected a period later, as late after its time as these came: at most a period more),
     # or, where that one was expected in time and did not come, by the timer at the deadline.
     assert deadline_s - 0.020 <= issued_s < deadline_s + 0.012, (issued_s, deadline_s)
+    due_s = (command.stamps.due_ns // 1000 - trigger_us) / 1e6
+    if issued_s < deadline_s:  # with the last prediction: due when its BEHI closed
+        assert due_s == pytest.approx(issued_s, abs=2e-6)
+    else:  # by the timer: due at the deadline, not at a prediction past it
+        assert due_s == pytest.approx(deadline_s, abs=0.001)
     assert command.target_x_m == pytest.approx(0.205, abs=1e-6)
     # The rail is told when the ball is due, so it holds the target until then.
     assert command.hold_s == pytest.approx(0.41 - issued_s, abs=1e-6)

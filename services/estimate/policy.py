@@ -20,9 +20,9 @@ when the impact estimate is good enough, or can wait no longer. Four modes
   still wait for goes into the estimate.
 
 Both deadline modes commit at the last prediction before the deadline, when the next one
-(its BEHI one `behi.period_s` later, as late to arrive as the shot's latest) would come after it: the
-commit at the deadline would send the same estimate, later. A deadline reached with no
-prediction in that last period (a BEHI dropped, a late one) commits when it falls due.
+(its BEHI one `behi.period_s` later, as late to arrive as the shot's latest) would come
+after it: the commit at the deadline would send the same estimate, later. A deadline reached
+with no prediction in that last period (a BEHI dropped, a late one) commits when it falls due.
 
 The contract: each call that lets something happen (`on_prediction`, `on_tick`) returns the
 shot's outcome, if it has one: a `Decision` (commit: send the rail there, with the estimate
@@ -54,9 +54,9 @@ read as a ball at the rail).
 
 A prediction whose `presence` (the network's probability that it sees an incoming ball) is
 below `min_presence` is taken but left out of the estimate. A shot where half or more of the
-predictions showed no ball, or fewer than `min_predictions` showed one, never commits: it is given up, its
-`GiveUp` flagged `no_ball` with a reason that starts "no ball seen" (the service then sends
-the safe command with it).
+predictions showed no ball, or fewer than `min_predictions` showed one, never commits: it is
+given up, its `GiveUp` flagged `no_ball` with a reason that starts "no ball seen" (the
+service then sends the safe command with it).
 
 A shot commits at most once. After the commit, predictions are ignored until `reset()` or
 a new trigger (a trigger always opens a new shot, dropping an open one without an outcome:
@@ -138,8 +138,8 @@ class Decision:
 
     `t_impact_s`, `commit_time_s` and `due_s` (when the decision fell due: the deadline for
     a commit at the deadline, else the commit itself, the last prediction before the deadline
-    included) are on the rig clock; `n_predictions`
-    counts the accepted predictions the estimate rests on. `x_impact_m` is the estimate itself (what the
+    included) are on the rig clock; `n_predictions` counts the accepted predictions the
+    estimate rests on. `x_impact_m` is the estimate itself (what the
     evaluation scores), `target_x_m` where the rail is sent: the estimate clipped to the
     rail's span.
     """

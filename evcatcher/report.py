@@ -110,7 +110,7 @@ def eval_report(
         )
         motion_rows += _motion_rows(base, samples, predictions, name=name, move_s=move_s)
         motion_rows += _floor_rows(base, samples, samples_path, floors_done, move_s=move_s)
-        budget_rows += _budget_rows(base, samples, predictions, name=name, move_s=move_s)
+        budget_rows += _budget_rows(base, samples, predictions, per_mode, name=name, move_s=move_s)
         trigger_rows += _trigger_rows(samples, per_mode, name=name, paper_behi=paper_behi)
         images += _plots(
             out, f"{len(images) // 2 + 1}-{samples.representation}", samples, predictions, hw
@@ -285,15 +285,15 @@ def _budget_rows(
     base: RigConfig,
     samples: SampleSet,
     predictions: Predictions,
+    per_mode: dict[tuple[str, bool], Metrics],
     *,
     name: str,
     move_s: Callable[[float], float],
 ) -> list[str]:
-    """One row per trigger mode: the impact error with the network's predictions, then with
-    its TTC, its x or both swapped for the labels'."""
+    """One row per trigger mode: the impact error with the network's predictions (`per_mode`'s,
+    at the configured weighting), then with its TTC, its x or both swapped for the labels'."""
     labels = label_predictions(samples)
-    variants = (
-        predictions,
+    swapped = (
         dataclasses.replace(predictions, ttc_s=labels.ttc_s),
         dataclasses.replace(predictions, x_m=labels.x_m),
         dataclasses.replace(predictions, x_m=labels.x_m, ttc_s=labels.ttc_s),
@@ -303,10 +303,10 @@ def _budget_rows(
         config = base.model_copy(
             update={"estimate": base.estimate.model_copy(update={"mode": mode})}
         )
-        cells = []
-        for variant in variants:
-            errors = evaluate(config, samples, variant, rail_move_s=move_s).impact_mm
-            cells.append("-" if errors.size == 0 else f"{errors.mean():.1f} ({errors.size})")
+        errors = [per_mode[(mode, base.estimate.weighted)].impact_mm] + [
+            evaluate(config, samples, variant, rail_move_s=move_s).impact_mm for variant in swapped
+        ]
+        cells = ["-" if e.size == 0 else f"{e.mean():.1f} ({e.size})" for e in errors]
         rows.append(f"| {name} | {mode} | " + " | ".join(cells) + " |")
     return rows
 

@@ -12,7 +12,7 @@ from evcatcher.evaluate import Predictions, evaluate, label_predictions
 from evcatcher.report import _budget_rows
 from services.actuate.records import PositionRecords
 from services.estimate.policy import rail_move_time
-from shared.config import BehiSettings, RigConfig, load_config
+from shared.config import TRIGGER_MODES, BehiSettings, RigConfig, load_config
 from shared.sampleset import SampleSet, save_sampleset
 
 
@@ -169,7 +169,18 @@ def test_error_budget_swaps_the_networks_x_and_ttc_for_the_labels() -> None:
     # nothing, swapping in the true x removes the whole error.
     off = Predictions(labels.x_m + 0.03, labels.sigma_m, labels.ttc_s)
     move_s = rail_move_time(PositionRecords(config.rail).table())
-    rows = _budget_rows(config, samples, off, name="m", move_s=move_s)
+    per_mode = {
+        (mode, True): evaluate(
+            config.model_copy(
+                update={"estimate": config.estimate.model_copy(update={"mode": mode})}
+            ),
+            samples,
+            off,
+            rail_move_s=move_s,
+        )
+        for mode in TRIGGER_MODES
+    }
+    rows = _budget_rows(config, samples, off, per_mode, name="m", move_s=move_s)
     assert len(rows) == 4  # one per trigger mode
     hardware = next(row for row in rows if row.startswith("| m | hardware |"))
     cells = [cell.strip() for cell in hardware.split("|")[3:7]]

@@ -661,24 +661,24 @@ class ConfidencePolicy(ShotPolicy):
     def _at_deadline(self, now_s: float, *, on_message: bool) -> Decision | None:
         if self._latest is None or self._deadline_s is None:
             return None
-        if on_message and now_s < self._deadline_s and self._last_before_deadline(now_s):
-            # No prediction can come in before the deadline: the commit at the deadline would
-            # send this same estimate, so it goes now, and the rail has that time more.
-            return self._commit(self._latest, now_s, "deadline", due_s=now_s)
         if now_s < self._deadline_s:
+            if on_message and self._last_before_deadline(now_s, self._deadline_s):
+                # No prediction can come in before the deadline: the commit at the deadline
+                # would send this same estimate, so it goes now, and the rail has that time more.
+                return self._commit(self._latest, now_s, "deadline", due_s=now_s)
             return None
         # A tick commits a deadline that fell due at its time; a prediction that moves the
         # deadline to before itself makes the commit due when that prediction's BEHI closed.
         due_s = max(self._deadline_s, now_s) if on_message else self._deadline_s
         return self._commit(self._latest, now_s, "deadline", due_s=due_s)
 
-    def _last_before_deadline(self, now_s: float) -> bool:
+    def _last_before_deadline(self, now_s: float, deadline_s: float) -> bool:
         """Whether the next prediction is due after the deadline: its BEHI closes one period
         after this one's (now_s) and reaches the policy as late after its close as the
         latest of this shot's predictions did (`received_s`)."""
-        if self._period_s is None or self._deadline_s is None:
+        if self._period_s is None:
             return False
-        return now_s + self._period_s + self._lag_s >= self._deadline_s
+        return now_s + self._period_s + self._lag_s >= deadline_s
 
     def _deadline(self, estimate: ImpactEstimate) -> float:
         distance_m = abs(estimate.x_impact_m)

@@ -6,23 +6,34 @@ Metrics (paper section V-A, table I), each as mean +- std:
 - impact location (mm): |x_impact - x_true_impact| per shot, from the weighted least squares
   over the predictions the trigger policy committed on;
 - collision time (ms): |t_impact - t_true_impact| per shot.
-The trigger policy is the estimate service's own (`services.estimate.policy`), fed the
-predictions in order with the trigger at t = 0, so the table measures what the rig would do.
+The trigger policy is the estimate service's own (`services.estimate.policy`), driven as the
+service drives it (`replay_shot`: the trigger at t = 0, the predictions in order, a tick
+whenever the policy falls due, the first outcome ending the shot), so the table measures what
+the rig would do.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
 
-from services.estimate.policy import Decision, Prediction, make_policy
+from services.estimate.policy import (
+    DUE_SLACK_S,
+    Decision,
+    GiveUp,
+    Prediction,
+    ShotPolicy,
+    make_policy,
+)
 from services.infer.runtime import Predictor
 from shared.config import RigConfig
 from shared.sampleset import SampleSet
 
 FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
 DEADLINE_S = 0.160
 
 
@@ -124,26 +135,23 @@ class Metrics:
         ]
 
 
-def run_policy(
-    config: RigConfig,
-    samples: SampleSet,
-    predictions: Predictions,
-    *,
-    rail_move_s: object = None,
-) -> list[ShotOutcome]:
-    """Feed each shot's predictions, in time order, to the configured trigger policy."""
-    policy = make_policy(config, rail_move_s=rail_move_s)  # type: ignore[arg-type]
-    outcomes = []
-    for shot in range(samples.impact_x_m.shape[0]):
-        index = np.flatnonzero(samples.shot == shot)
-        index = index[np.argsort(samples.t_s[index])]
-        policy.reset()
-        policy.on_trigger(0.0)
-        decision: Decision | None = None
-        for i in index:
+def replay_shot(
+    policy: ShotPolicy, t_s: FloatArray, predictions: Predictions, rows: IntArray
+) -> Decision | GiveUp | None:
+    """One shot through `policy` as the estimate service drives it: the trigger at t = 0, the
+    shot's predictions (`rows` of `t_s` and `predictions`, in time order) and, between and
+    after them, a tick whenever the policy falls due (its deadline, its timeouts), taken
+    `DUE_SLACK_S` after that time as the service's timer takes it. The first outcome ends the
+    shot, as the service takes no more predictions of a shot it committed or gave up. None:
+    the shot was still open with nothing due (a policy without timeouts)."""
+    policy.reset()
+    policy.on_trigger(0.0)
+    for i in rows:
+        outcome = _tick_until(policy, float(t_s[i]))
+        if outcome is None:
             outcome = policy.on_prediction(
                 Prediction(
-                    t_s=float(samples.t_s[i]),
+                    t_s=float(t_s[i]),
                     x_m=float(predictions.x_m[i]),
                     sigma_m=float(predictions.sigma_m[i]),
                     ttc_s=float(predictions.ttc_s[i]),
@@ -155,25 +163,65 @@ def run_policy(
                     else float(predictions.sigma_ttc_s[i]),
                 )
             )
-            # A give-up does not end the shot here: the next prediction may open another
-            # (in the modes a prediction opens) and commit, as the figures have it.
-            if isinstance(outcome, Decision):
-                decision = outcome
-                break
-        if decision is None:
-            outcomes.append(ShotOutcome(float("nan"), float("nan"), float("nan"), 0, "no commit"))
-        else:
+        if outcome is not None:
+            return outcome
+    return _tick_until(policy, math.inf)
+
+
+def _tick_until(policy: ShotPolicy, until_s: float) -> Decision | GiveUp | None:
+    """Tick `policy` at each time it falls due up to until_s: the first outcome, else None."""
+    last_s = -math.inf
+    while policy.state == "open":
+        due_s = policy.next_due_s()
+        if due_s is None:
+            return None
+        # A tick that ended nothing at its due time is taken again a slack later, not forever.
+        at_s = max(due_s + DUE_SLACK_S, last_s + DUE_SLACK_S)
+        if at_s > until_s:
+            return None
+        outcome = policy.on_tick(at_s)
+        if outcome is not None:
+            return outcome
+        last_s = at_s
+    return None
+
+
+def shot_rows(samples: SampleSet) -> list[IntArray]:
+    """Each shot's (or window's) rows of `samples`, in time order."""
+    rows = []
+    for shot in range(samples.impact_x_m.shape[0]):
+        index = np.flatnonzero(samples.shot == shot)
+        rows.append(index[np.argsort(samples.t_s[index], kind="stable")])
+    return rows
+
+
+def run_policy(
+    config: RigConfig,
+    samples: SampleSet,
+    predictions: Predictions,
+    *,
+    rail_move_s: object = None,
+) -> list[ShotOutcome]:
+    """Each shot's predictions through the configured trigger policy (`replay_shot`)."""
+    policy = make_policy(config, rail_move_s=rail_move_s)  # type: ignore[arg-type]
+    outcomes = []
+    for rows in shot_rows(samples):
+        outcome = replay_shot(policy, samples.t_s, predictions, rows)
+        if isinstance(outcome, Decision):
             outcomes.append(
                 ShotOutcome(
-                    decision.x_impact_m,
-                    decision.t_impact_s,
-                    decision.commit_time_s,
-                    decision.n_predictions,
-                    decision.reason,
-                    decision.x_std_m,
-                    decision.t_std_s,
+                    outcome.x_impact_m,
+                    outcome.t_impact_s,
+                    outcome.commit_time_s,
+                    outcome.n_predictions,
+                    outcome.reason,
+                    outcome.x_std_m,
+                    outcome.t_std_s,
                 )
             )
+        else:
+            reason = "no commit" if outcome is None else outcome.reason
+            outcomes.append(ShotOutcome(float("nan"), float("nan"), float("nan"), 0, reason))
     return outcomes
 
 

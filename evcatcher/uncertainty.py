@@ -5,12 +5,13 @@
   calibrated model gives about 68 % and 95 % (services/infer/calibrate.py).
 - Refusal: each negative window (no ball, a still or noisy scene, a ball crossing the view,
   people walking by; services/sensor/sim/negatives.py) is fed to every trigger mode as the
-  estimate service would feed it: the trigger at t = 0, the window's predictions in order,
-  then the clock runs on until the policy ends the shot (its deadline, or its timeouts:
-  `prediction_timeout_s` after the last prediction, `timeout_s` after the trigger). A window
-  ends in a rail move (a commit), a
-  hold "no ball seen", or another give-up (no estimate, timed out). Like the service, a
-  shot given up takes no more predictions.
+  estimate service would feed it (evcatcher/evaluate.py `replay_shot`): the trigger at t = 0,
+  the window's predictions in order, the policy ticked whenever it falls due, and after the
+  last prediction the clock runs on until the policy ends the shot (its deadline, or its
+  timeouts: `prediction_timeout_s` after the last prediction, `timeout_s` after the
+  trigger). A window ends in a rail move (a commit), a hold "no ball seen", or another
+  give-up (no estimate, timed out). Like the service, a shot given up takes no more
+  predictions.
 """
 
 from __future__ import annotations
@@ -22,17 +23,14 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from evcatcher.evaluate import DEADLINE_S, Predictions, predict_all
-from services.estimate.policy import Decision, GiveUp, Prediction, make_policy
+from evcatcher.evaluate import DEADLINE_S, Predictions, predict_all, replay_shot, shot_rows
+from services.estimate.policy import Decision, GiveUp, make_policy
 from services.infer.calibrate import coverage
 from services.infer.runtime import Predictor
 from shared.config import TRIGGER_MODES, RigConfig, TriggerMode
 from shared.sampleset import SampleSet, load_sampleset
 
 FloatArray = npt.NDArray[np.float64]
-# How often the clock is read between the last prediction and the timeout (the service
-# ticks every 5 ms; 10 ms resolves any deadline a shot can have to one BEHI period).
-_TICK_S = 0.010
 
 
 @dataclass(frozen=True)
@@ -71,47 +69,11 @@ class WindowOutcomes:
     other_give_ups: int
 
 
-def _window(
-    config: RigConfig,
-    t_s: FloatArray,
-    predictions: Predictions,
-    rows: npt.NDArray[np.int64],
-    *,
-    rail_move_s: Callable[[float], float] | None,
-) -> str:
-    """One window through a fresh policy: "move", "no ball" or "gave up"."""
-    policy = make_policy(config, rail_move_s=rail_move_s)
-    policy.on_trigger(0.0)
-    presence = predictions.presence
-    for i in rows:
-        outcome = policy.on_prediction(
-            Prediction(
-                t_s=float(t_s[i]),
-                x_m=float(predictions.x_m[i]),
-                sigma_m=float(predictions.sigma_m[i]),
-                ttc_s=float(predictions.ttc_s[i]),
-                presence=1.0 if presence is None else float(presence[i]),
-                sigma_ttc_s=None
-                if predictions.sigma_ttc_s is None
-                else float(predictions.sigma_ttc_s[i]),
-            )
-        )
-        if outcome is not None:
-            return _verdict(outcome)
-    now = float(t_s[rows[-1]]) if rows.size else 0.0
-    # The window's predictions stop: the policy's timeouts end the shot, as in the service.
-    while policy.state == "open":
-        now += _TICK_S
-        outcome = policy.on_tick(now)
-        if outcome is not None:
-            return _verdict(outcome)
-    return "gave up"
-
-
-def _verdict(outcome: Decision | GiveUp) -> str:
+def _verdict(outcome: Decision | GiveUp | None) -> str:
+    """How a window ended: "move", "no ball" or "gave up"."""
     if isinstance(outcome, Decision):
         return "move"
-    return "no ball" if outcome.no_ball else "gave up"
+    return "no ball" if outcome is not None and outcome.no_ball else "gave up"
 
 
 def negative_outcomes(
@@ -125,14 +87,13 @@ def negative_outcomes(
     """Every window of `negatives` through the `mode` policy (module docstring)."""
     settings = config.estimate.model_copy(update={"mode": mode})
     rig = config.model_copy(update={"estimate": settings})
+    policy = make_policy(rig, rail_move_s=rail_move_s)
     counts = {"move": 0, "no ball": 0, "gave up": 0}
-    windows = int(negatives.impact_x_m.shape[0])
-    for window in range(windows):
-        rows = np.flatnonzero(negatives.shot == window)
-        rows = rows[np.argsort(negatives.t_s[rows])]
-        counts[_window(rig, negatives.t_s, predictions, rows, rail_move_s=rail_move_s)] += 1
+    windows = shot_rows(negatives)
+    for rows in windows:
+        counts[_verdict(replay_shot(policy, negatives.t_s, predictions, rows))] += 1
     return WindowOutcomes(
-        windows=windows,
+        windows=len(windows),
         rail_moves=counts["move"],
         no_ball_seen=counts["no ball"],
         other_give_ups=counts["gave up"],

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from evcatcher.cli import main as cli_main
-from evcatcher.evaluate import Predictions, evaluate, label_predictions
+from evcatcher.evaluate import Predictions, evaluate, label_predictions, run_policy
 from evcatcher.report import _budget_rows
 from services.actuate.records import PositionRecords
-from services.estimate.policy import rail_move_time
+from services.estimate.policy import DUE_SLACK_S, Decision, Prediction, make_policy, rail_move_time
 from shared.config import TRIGGER_MODES, BehiSettings, RigConfig, load_config
 from shared.sampleset import SampleSet, save_sampleset
 
@@ -86,6 +86,74 @@ def test_the_estimates_own_std_is_scored_against_its_error() -> None:
         hits.extend(evaluate(_line(), many, noisy).collision_z <= 1)
     assert 0.55 < np.mean(hits) < 0.8
     assert evaluate(_line(), samples, exact).impact_z.size == 3
+
+
+def _rows_without(samples: SampleSet, keep: np.ndarray) -> SampleSet:
+    return SampleSet(
+        inputs=samples.inputs[keep],
+        t_s=samples.t_s[keep],
+        elapsed_s=samples.elapsed_s[keep],
+        x_m=samples.x_m[keep],
+        ttc_s=samples.ttc_s[keep],
+        shot=samples.shot[keep],
+        impact_x_m=samples.impact_x_m,
+        impact_t_s=samples.impact_t_s,
+        speed_mps=samples.speed_mps,
+        meta=samples.meta,
+    )
+
+
+def test_a_deadline_between_two_predictions_commits_at_its_time_as_the_services_timer() -> None:
+    # The rail needs 0.1 s: shot 0's deadline is 0.35 - 0.1 - 0.02 (margin) = 0.23 s, inside
+    # a gap of BEHIs from 0.15 to 0.30 s. The service's timer commits at the deadline with
+    # the 14 predictions before the gap; it does not wait for the next prediction.
+    samples = _line_shots()
+    samples = _rows_without(samples, ~((samples.shot == 0) & (samples.t_s > 0.145)))
+    exact = Predictions(samples.x_m.copy(), np.full(len(samples), 0.001), samples.ttc_s.copy())
+    config = _line("estimate.mode='deadline'")
+    [first, *_] = run_policy(config, samples, exact, rail_move_s=lambda _: 0.1)
+    assert first.reason == "deadline"
+    assert first.n == 14
+    assert first.commit_s == pytest.approx(0.23 + DUE_SLACK_S)
+    assert first.x_impact_m == pytest.approx(samples.impact_x_m[0])
+    # The same policy ticked by hand at that time commits the same estimate.
+    policy = make_policy(config, rail_move_s=lambda _: 0.1)
+    policy.on_trigger(0.0)
+    for i in np.flatnonzero(samples.shot == 0)[:14]:
+        assert (
+            policy.on_prediction(
+                Prediction(
+                    t_s=float(samples.t_s[i]),
+                    x_m=float(exact.x_m[i]),
+                    sigma_m=0.001,
+                    ttc_s=float(exact.ttc_s[i]),
+                )
+            )
+            is None
+        )
+    due = policy.next_due_s()
+    assert due is not None
+    assert due == pytest.approx(0.23)
+    by_hand = policy.on_tick(due + DUE_SLACK_S)
+    assert isinstance(by_hand, Decision)
+    assert by_hand.x_impact_m == pytest.approx(first.x_impact_m)
+
+
+def test_a_shot_given_up_takes_no_more_predictions_as_in_the_service() -> None:
+    # The network took shot 0's first 20 BEHIs for no ball: at its first short TTC (0.23 s,
+    # the third prediction since) more than half of them say no ball, so the shot is held.
+    # Its later predictions must not open a second shot and commit, which the service,
+    # having finished the shot, would never do.
+    samples = _line_shots()
+    presence = np.where((samples.shot == 0) & (samples.t_s < 0.205), 0.0, 1.0)
+    exact = Predictions(
+        samples.x_m.copy(), np.full(len(samples), 0.001), samples.ttc_s.copy(), presence=presence
+    )
+    outcomes = run_policy(_line("estimate.mode='network_ttc'"), samples, exact)
+    assert outcomes[0].reason.startswith("no ball seen: 20 of 23 predictions")
+    assert np.isnan(outcomes[0].x_impact_m)
+    assert [o.reason for o in outcomes[1:]] == ["ttc", "ttc"]
+    assert evaluate(_line("estimate.mode='network_ttc'"), samples, exact).impact_mm.size == 2
 
 
 def test_label_predictions_give_the_line_its_own_floor_on_a_decelerating_ball() -> None:

@@ -170,6 +170,11 @@ class GiveUp:
 # What a call tells the caller: commit (the Decision), give up (why), or nothing yet (None).
 Outcome = Decision | GiveUp | None
 
+# How long after a due time (`next_due_s`) its tick is taken: the timeouts are strict, so a
+# tick exactly on one finds nothing due. The service's timer wakes this late (and sleeps at
+# least this long between looks at its stop event); offline replays tick as late.
+DUE_SLACK_S = 2e-4
+
 
 class TriggerPolicy(Protocol):
     """What the estimate service drives: events in, at most one outcome per shot out."""

@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import zenoh
 
 from services.estimate.policy import (
+    DUE_SLACK_S,
     RAIL_DEADLINE_MODES,
     Decision,
     GiveUp,
@@ -57,9 +58,6 @@ from shared.wire import WireError, clamp, decode
 
 log = logging.getLogger("evcatcher.estimate")
 
-# The timer wakes this long after a due time (the policy's timeouts are strict: a tick exactly
-# on one finds nothing due), and sleeps at most this long between looks at the stop event.
-DUE_SLACK_S = 2e-4
 MAX_SLEEP_S = 0.25
 
 # How many finished (committed or given-up) shot ids are remembered, so that a late

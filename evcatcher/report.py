@@ -75,6 +75,7 @@ def eval_report(
     ablation: list[str] = []
     motion_rows: list[str] = []
     budget_rows: list[str] = []
+    flight_rows: list[str] = []
     trigger_rows: list[str] = []
     images: list[str] = []
     floors_done: set[tuple[bytes, bytes, bytes]] = set()  # shots whose label rows are written
@@ -111,6 +112,7 @@ def eval_report(
         motion_rows += _motion_rows(base, samples, predictions, name=name, move_s=move_s)
         motion_rows += _floor_rows(base, samples, samples_path, floors_done, move_s=move_s)
         budget_rows += _budget_rows(base, samples, predictions, per_mode, name=name, move_s=move_s)
+        flight_rows += _flight_rows(samples, predictions, name=name)
         trigger_rows += _trigger_rows(samples, per_mode, name=name, paper_behi=paper_behi)
         images += _plots(
             out, f"{len(images) // 2 + 1}-{samples.representation}", samples, predictions, hw
@@ -149,6 +151,19 @@ def eval_report(
         " | true x and TTC |",
         "|---|---|---|---|---|---|",
         *budget_rows,
+        "",
+        "## Through the flight (per input, by time after the trigger)",
+        "",
+        "The per-frame errors above stop at 160 ms; the commits of the deadline modes come"
+        " later. x scale: the slope of the x error against the true x, in percent (+: the"
+        " ball read further from the centre than it is). Where the camera looks along the"
+        " flight, x comes from the ball's image offset times its range, so a scale off zero is"
+        " the range misjudged, which also moves the TTC.",
+        "",
+        "| model | after the trigger (ms) | inputs | ball x (mm) | x scale | TTC (ms) | TTC bias"
+        " (ms, signed) | median sigma x (mm) |",
+        "|---|---|---|---|---|---|---|---|",
+        *flight_rows,
         "",
         "## Trigger modes",
         "",
@@ -308,6 +323,38 @@ def _budget_rows(
         ]
         cells = ["-" if e.size == 0 else f"{e.mean():.1f} ({e.size})" for e in errors]
         rows.append(f"| {name} | {mode} | " + " | ".join(cells) + " |")
+    return rows
+
+
+# The bins of the through-the-flight table (s after the trigger; the last one is open).
+FLIGHT_BINS_S = (0.0, 0.100, 0.160, 0.220, 0.280, 0.340)
+
+
+def _flight_rows(samples: SampleSet, predictions: Predictions, *, name: str) -> list[str]:
+    """Per bin of `FLIGHT_BINS_S`: the inputs' mean |x| and |TTC| errors, the x scale, the
+    signed TTC bias and the median x sigma."""
+    x_err = predictions.x_m - samples.x_m
+    ttc_err = predictions.ttc_s - samples.ttc_s
+    rows = []
+    for low, high in zip(FLIGHT_BINS_S, (*FLIGHT_BINS_S[1:], np.inf), strict=True):
+        inside = (samples.t_s >= low) & (samples.t_s < high)
+        if not inside.any():
+            continue
+        span = f"{low * 1e3:.0f}-{high * 1e3:.0f}" if np.isfinite(high) else f">= {low * 1e3:.0f}"
+        x_true = samples.x_m[inside]
+        # The slope of the error against x (least squares with an intercept); none where every
+        # input of the bin has one x.
+        spread = float(np.var(x_true))
+        scale = (
+            f"{np.cov(x_true, x_err[inside], bias=True)[0, 1] / spread * 100:+.1f} %"
+            if spread > 0
+            else "-"
+        )
+        rows.append(
+            f"| {name} | {span} | {int(inside.sum())} | {np.abs(x_err[inside]).mean() * 1e3:.1f}"
+            f" | {scale} | {np.abs(ttc_err[inside]).mean() * 1e3:.1f}"
+            f" | {ttc_err[inside].mean() * 1e3:+.1f} | {np.median(predictions.sigma_m[inside]) * 1e3:.1f} |"
+        )
     return rows
 
 

@@ -9,7 +9,7 @@ import pytest
 
 from evcatcher.cli import main as cli_main
 from evcatcher.evaluate import Predictions, evaluate, label_predictions, run_policy
-from evcatcher.report import _budget_rows
+from evcatcher.report import _budget_rows, _flight_rows
 from services.actuate.records import PositionRecords
 from services.estimate.policy import DUE_SLACK_S, Decision, Prediction, make_policy, rail_move_time
 from shared.config import TRIGGER_MODES, BehiSettings, RigConfig, load_config
@@ -197,6 +197,7 @@ def test_eval_command_writes_the_report(
         "## Uncertainty ablation",
         "## Motion model",
         "## Where the impact error comes from",
+        "## Through the flight",
         "## Trigger modes",
         "19.000 +- 14.878",
         "| confidence |",
@@ -254,3 +255,26 @@ def test_error_budget_swaps_the_networks_x_and_ttc_for_the_labels() -> None:
     cells = [cell.strip() for cell in hardware.split("|")[3:7]]
     assert cells[0] == cells[1] == "30.0 (3)"
     assert cells[2] == cells[3] == "0.0 (3)"
+
+
+def test_the_flight_table_reads_a_range_misjudged_as_an_x_scale() -> None:
+    # x read 10 % wide and every TTC 20 ms late, as a model that takes the ball for further
+    # away than it is would read them; the 30 BEHIs of each shot run to 0.30 s.
+    samples = _line_shots()
+    wide = Predictions(1.1 * samples.x_m, np.full(len(samples), 0.002), samples.ttc_s + 0.02)
+    rows = _flight_rows(samples, wide, name="m")
+    cells = [row.strip("|").split(" | ") for row in rows]
+    assert [c[1] for c in cells] == ["0-100", "100-160", "160-220", "220-280", "280-340"]
+    assert [int(c[2]) for c in cells] == [27, 18, 18, 18, 9]
+    assert {c[4] for c in cells} == {"+10.0 %"}
+    assert {c[6] for c in cells} == {"+20.0"}
+    assert {c[7].strip() for c in cells} == {"2.0"}
+    # The mean |x| error is a tenth of the mean |x| of the bin's inputs.
+    late = (samples.t_s >= 0.28) & (samples.t_s < 0.34)
+    assert float(cells[-1][3]) == pytest.approx(
+        0.1 * np.abs(samples.x_m[late]).mean() * 1e3, abs=0.06
+    )
+    exact = Predictions(samples.x_m.copy(), np.full(len(samples), 0.002), samples.ttc_s.copy())
+    assert {row.strip("|").split(" | ")[4] for row in _flight_rows(samples, exact, name="m")} == {
+        "+0.0 %"
+    }

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -88,18 +89,11 @@ def test_the_estimates_own_std_is_scored_against_its_error() -> None:
     assert evaluate(_line(), samples, exact).impact_z.size == 3
 
 
-def _rows_without(samples: SampleSet, keep: np.ndarray) -> SampleSet:
-    return SampleSet(
-        inputs=samples.inputs[keep],
-        t_s=samples.t_s[keep],
-        elapsed_s=samples.elapsed_s[keep],
-        x_m=samples.x_m[keep],
-        ttc_s=samples.ttc_s[keep],
-        shot=samples.shot[keep],
-        impact_x_m=samples.impact_x_m,
-        impact_t_s=samples.impact_t_s,
-        speed_mps=samples.speed_mps,
-        meta=samples.meta,
+def _rows(samples: SampleSet, keep: np.ndarray) -> SampleSet:
+    """The inputs of `samples` where `keep`, the shots' own figures unchanged."""
+    per_input = ("inputs", "t_s", "elapsed_s", "x_m", "ttc_s", "shot")
+    return dataclasses.replace(
+        samples, **{name: getattr(samples, name)[keep] for name in per_input}
     )
 
 
@@ -108,7 +102,7 @@ def test_a_deadline_between_two_predictions_commits_at_its_time_as_the_services_
     # a gap of BEHIs from 0.15 to 0.30 s. The service's timer commits at the deadline with
     # the 14 predictions before the gap; it does not wait for the next prediction.
     samples = _line_shots()
-    samples = _rows_without(samples, ~((samples.shot == 0) & (samples.t_s > 0.145)))
+    samples = _rows(samples, ~((samples.shot == 0) & (samples.t_s > 0.145)))
     exact = Predictions(samples.x_m.copy(), np.full(len(samples), 0.001), samples.ttc_s.copy())
     config = _line("estimate.mode='deadline'")
     [first, *_] = run_policy(config, samples, exact, rail_move_s=lambda _: 0.1)

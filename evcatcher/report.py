@@ -158,7 +158,7 @@ def eval_report(
         " later. x scale: the slope of the x error against the true x, in percent (+: the"
         " ball read further from the centre than it is). Where the camera looks along the"
         " flight, x comes from the ball's image offset times its range, so a scale off zero is"
-        " the range misjudged, which also moves the TTC.",
+        " the range misread.",
         "",
         "| model | after the trigger (ms) | inputs | ball x (mm) | x scale | TTC (ms) | TTC bias"
         " (ms, signed) | median sigma x (mm) |",

@@ -1,0 +1,69 @@
+#!/usr/bin/env bash
+# What drawing the camera's pose and intrinsics per training shot costs a rig whose camera is
+# as calibrated. The shipped recipe draws them from `[sensor_ranges]` (camera_offset_m,
+# camera_rotation_deg, focal_scale, principal_offset_px: docs/simulator.md), which the network
+# cannot see in a BEHI. `nocam`: the shipped model fine-tuned for EPOCHS epochs on SHOTS shots
+# at 7-13 m/s and SHOTS/2 at 13-20 m/s drawn as its training shots are (sensors, look,
+# sidespin) but with the camera as calibrated; `control`: the same fine-tuning on as many of
+# its own training shots (the first SHOTS of runs/model/train, SHOTS/2 of train-fast: camera
+# drawn). Both judged by `evcatcher eval --compare` on the nominal test set, the drawn-sensor
+# validation shots (camera drawn), the independent emulator's shots and the sensor range ends
+# (experiments/sensor_ranges/extremes.sh). About 15 min of simulation and 10-12 min per
+# fine-tuning on 2 cores at SHOTS=1600.
+#   [MODEL=models/behi.pt] [SHOTS=1600] [EPOCHS=2] bash experiments/generalise/camera.sh OUT
+set -euo pipefail
+OUT=${1:?output folder}
+MODEL=${MODEL:-models/behi.pt}
+DATA=${MODEL_DATA:-runs/model}
+ENDS=${ENDS:-runs/sensor-extremes}
+EMU=${EMU:-runs/emulate}
+EVC=${EVC:-.venv/bin/evcatcher}
+PY=${PY:-.venv/bin/python}
+SHOTS=${SHOTS:-1600}
+EPOCHS=${EPOCHS:-2}
+FAST_SHOTS=$((SHOTS / 2))
+SIDESPIN="--set launcher.spin_axis_tilt_min_deg=-25 --set launcher.spin_axis_tilt_max_deg=25"
+FAST="--set launcher.speed_min_mps=13 --set launcher.speed_max_mps=20"
+NOCAM="--set sensor_ranges.camera_offset_m=0 --set sensor_ranges.camera_rotation_deg=0"
+NOCAM="$NOCAM --set sensor_ranges.focal_scale=1 --set sensor_ranges.principal_offset_px=0"
+mkdir -p "$OUT"
+# shellcheck disable=SC2086
+[ -f "$OUT/train.npz" ] || {
+  $EVC dataset generate "$OUT/train" --shots "$SHOTS" --seed 1000 --force --jobs 2 $SIDESPIN $NOCAM
+  $EVC dataset samples "$OUT/train" "$OUT/train.npz"
+}
+# shellcheck disable=SC2086
+[ -f "$OUT/train-fast.npz" ] || {
+  $EVC dataset generate "$OUT/train-fast" --shots "$FAST_SHOTS" --seed 1500 --force --jobs 2 \
+    $SIDESPIN $FAST $NOCAM
+  $EVC dataset samples "$OUT/train-fast" "$OUT/train-fast.npz"
+}
+for split in train train-fast; do
+  n=$SHOTS; [ "$split" = train-fast ] && n=$FAST_SHOTS
+  [ -f "$OUT/control-$split.npz" ] || $PY -c "
+import sys
+from shared.sampleset import load_sampleset, save_sampleset
+save_sampleset(sys.argv[2], load_sampleset(sys.argv[1]).subset(range(int(sys.argv[3]))))
+" "$DATA/$split.npz" "$OUT/control-$split.npz" "$n"
+done
+for name in nocam control; do
+  prefix=""; [ "$name" = control ] && prefix="control-"
+  [ -f "$OUT/$name.pt" ] || $EVC train --init "$MODEL" --out "$OUT/$name.pt" \
+    --samples "$OUT/${prefix}train.npz" --samples "$OUT/${prefix}train-fast.npz" \
+    --samples "$DATA/neg-train.npz" \
+    --val "$DATA/val.npz" --val "$DATA/val-fast.npz" --val "$DATA/neg-val.npz" \
+    --epochs "$EPOCHS" --lr 1e-4 --lr-schedule cosine --batch 32 --seed 0 --threads 2 \
+    --thickness-augment 0.5 --no-progress | tee "$OUT/$name.log"
+done
+compare="--compare emulator=$EMU/emu40.npz --compare nominal-fast=$DATA/test-fast.npz"
+compare="$compare --compare val=$DATA/val.npz --compare val-fast=$DATA/val-fast.npz"
+for set in "$ENDS"/*.npz; do
+  compare="$compare --compare $(basename "$set" .npz)=$set"
+done
+for name in nocam control; do
+  [ -f "$OUT/eval-$name.md" ] && continue  # judged before: delete the report to judge again
+  # shellcheck disable=SC2086
+  $EVC eval --model "$OUT/$name.pt" --samples "$DATA/test.npz" $compare \
+    --negatives "$DATA/neg-test.npz" --out "$OUT/eval-$name.md" >/dev/null
+  echo "$name: $OUT/eval-$name.md"
+done

@@ -22,10 +22,8 @@ PY=${PY:-.venv/bin/python}
 SHOTS=${SHOTS:-1600}
 EPOCHS=${EPOCHS:-2}
 FAST_SHOTS=$((SHOTS / 2))
-SIDESPIN="--set launcher.spin_axis_tilt_min_deg=-25 --set launcher.spin_axis_tilt_max_deg=25"
-FAST="--set launcher.speed_min_mps=13 --set launcher.speed_max_mps=20"
-NOCAM="--set sensor_ranges.camera_offset_m=0 --set sensor_ranges.camera_rotation_deg=0"
-NOCAM="$NOCAM --set sensor_ranges.focal_scale=1 --set sensor_ranges.principal_offset_px=0"
+# shellcheck source=experiments/generalise/recipe.sh
+. "$(dirname "$0")/recipe.sh"
 mkdir -p "$OUT"
 # shellcheck disable=SC2086
 [ -f "$OUT/train.npz" ] || {

@@ -13,12 +13,13 @@ T=$TSURF/two
 DATA=${MODEL_DATA:-runs/model}
 EMU=${EMU:-runs/emulate}
 EVC=${EVC:-.venv/bin/evcatcher}
+# shellcheck source=experiments/generalise/recipe.sh
+. "$(dirname "$0")/recipe.sh"
 mkdir -p "$OUT"
+# shellcheck disable=SC2086
 [ -f "$OUT/fast2.pt" ] || $EVC train --samples "$T/train.npz" --samples "$T/train-fast.npz" \
-  --samples "$T/train-fast.npz" --val "$T/val.npz" --out "$OUT/fast2.pt" \
-  --epochs 5 --threads 2 --lr-schedule cosine --thickness-augment 0.5 --lr 3e-4 \
-  --batch 32 --seed 0 --variant light --elapsed-input --coord-channels --ttc-from-impact \
-  --no-progress | tee "$OUT/fast2.log"
+  --samples "$T/train-fast.npz" --val "$T/val.npz" --out "$OUT/fast2.pt" --epochs 5 $SCRATCH \
+  | tee "$OUT/fast2.log"
 for model in "$TSURF/two.pt" "$OUT/fast2.pt"; do
   name=$(basename "$model" .pt)
   [ -f "$OUT/eval-$name.md" ] || $EVC eval --model "$model" --samples "$T/test.npz" \

@@ -19,6 +19,8 @@ EMU=${EMU:-runs/emulate}
 EVC=${EVC:-.venv/bin/evcatcher}
 EPOCHS=${EPOCHS:-5}
 AGES=${AGES:-[0.01, 0.02, 0.04, 0.08]}
+# shellcheck source=experiments/generalise/recipe.sh
+. "$(dirname "$0")/recipe.sh"
 mkdir -p "$OUT/two" "$OUT/surface"
 # Every set as each arm's BEHIs: the training and validation shots 30 BEHIs each, the judged
 # ones their whole flight.
@@ -36,18 +38,10 @@ for arm in two surface; do
   for end in "$ENDS"/*/; do
     sample "$arm" "$end" "$OUT/$arm/ends-$(basename "$end").npz" 60
   done
+  # shellcheck disable=SC2086
   [ -f "$OUT/$arm.pt" ] || $EVC train --samples "$OUT/$arm/train.npz" \
     --samples "$OUT/$arm/train-fast.npz" --val "$OUT/$arm/val.npz" --out "$OUT/$arm.pt" \
-    --epochs "$EPOCHS" --threads 2 --lr-schedule cosine --thickness-augment 0.5 --lr 3e-4 \
-    --batch 32 --seed 0 --variant light --elapsed-input --coord-channels --ttc-from-impact \
-    --no-progress | tee "$OUT/$arm.log"
-  compare="--compare emulator=$OUT/$arm/emu40.npz --compare val=$OUT/$arm/val.npz"
-  for set in "$OUT/$arm"/ends-*.npz; do
-    name=$(basename "$set" .npz)
-    compare="$compare --compare ${name#ends-}=$set"
-  done
-  # shellcheck disable=SC2086
-  [ -f "$OUT/eval-$arm.md" ] || $EVC eval --model "$OUT/$arm.pt" --samples "$OUT/$arm/test.npz" \
-    $compare --out "$OUT/eval-$arm.md" >/dev/null
+    --epochs "$EPOCHS" $SCRATCH | tee "$OUT/$arm.log"
+  judge "$OUT/$arm.pt" "$OUT/$arm/test.npz" "$OUT/eval-$arm.md" "$OUT/$arm"
   echo "$arm: $OUT/eval-$arm.md"
 done

@@ -16,10 +16,8 @@ SHOTS=${SHOTS:-1600}
 EPOCHS=${EPOCHS:-5}
 FAST_SHOTS=$((SHOTS / 2))
 WIDER=${WIDER:---set sensor_ranges.wall_mean=[0.05,0.7] --set sensor_ranges.threshold_on=[0.05,0.7] --set sensor_ranges.threshold_off=[0.05,0.7]}
-SIDESPIN="--set launcher.spin_axis_tilt_min_deg=-25 --set launcher.spin_axis_tilt_max_deg=25"
-FAST="--set launcher.speed_min_mps=13 --set launcher.speed_max_mps=20"
-NOCAM="--set sensor_ranges.camera_offset_m=0 --set sensor_ranges.camera_rotation_deg=0"
-NOCAM="$NOCAM --set sensor_ranges.focal_scale=1 --set sensor_ranges.principal_offset_px=0"
+# shellcheck source=experiments/generalise/recipe.sh
+. "$(dirname "$0")/recipe.sh"
 mkdir -p "$OUT"
 # shellcheck disable=SC2086
 [ -f "$OUT/train.npz" ] || {
@@ -33,17 +31,8 @@ mkdir -p "$OUT"
     $SIDESPIN $FAST $NOCAM $WIDER >/dev/null
   $EVC dataset samples "$OUT/train-fast" "$OUT/train-fast.npz" >/dev/null
 }
-[ -f "$OUT/wider.pt" ] || $EVC train --samples "$OUT/train.npz" --samples "$OUT/train-fast.npz" \
-  --val "$SETS/val.npz" --out "$OUT/wider.pt" \
-  --epochs "$EPOCHS" --threads 2 --lr-schedule cosine --thickness-augment 0.5 --lr 3e-4 \
-  --batch 32 --seed 0 --variant light --elapsed-input --coord-channels --ttc-from-impact \
-  --no-progress | tee "$OUT/wider.log"
-compare="--compare emulator=$SETS/emu40.npz --compare val=$SETS/val.npz"
-for set in "$SETS"/ends-*.npz; do
-  name=$(basename "$set" .npz)
-  compare="$compare --compare ${name#ends-}=$set"
-done
 # shellcheck disable=SC2086
-[ -f "$OUT/eval-wider.md" ] || $EVC eval --model "$OUT/wider.pt" --samples "$SETS/test.npz" \
-  $compare --out "$OUT/eval-wider.md" >/dev/null
+[ -f "$OUT/wider.pt" ] || $EVC train --samples "$OUT/train.npz" --samples "$OUT/train-fast.npz" \
+  --val "$SETS/val.npz" --out "$OUT/wider.pt" --epochs "$EPOCHS" $SCRATCH | tee "$OUT/wider.log"
+judge "$OUT/wider.pt" "$SETS/test.npz" "$OUT/eval-wider.md" "$SETS"
 echo "wider: $OUT/eval-wider.md (against $TSURF/eval-two.md)"

@@ -9,7 +9,7 @@ NOCAM="$NOCAM --set sensor_ranges.focal_scale=1 --set sensor_ranges.principal_of
 SCRATCH="--threads 2 --lr-schedule cosine --thickness-augment 0.5 --lr 3e-4 --batch 32 --seed 0"
 SCRATCH="$SCRATCH --variant light --elapsed-input --coord-channels --ttc-from-impact --no-progress"
 
-# judge MODEL TEST.npz OUT.md SETS_DIR [--compare ...]: `evcatcher eval` on TEST.npz beside the
+# judge MODEL TEST REPORT SETS_DIR [--compare ...]: `evcatcher eval` of MODEL on TEST beside the
 # emulator's shots, the validation shots and the range ends of SETS_DIR (emu40.npz, val.npz,
 # ends-*.npz), and any further --compare arguments.
 judge() {

@@ -7,7 +7,8 @@ asked for that provider alone, then checked to hold it; its input checks and cal
 included) and on torch's CUDA device where torch has one, and on the CPU in both for the
 ratio, measured in the same run: median and p99 over --runs runs, back to back and, for one
 BEHI, paced as the live stream calls it (one every --pace-ms, 10 by default: after each idle
-gap caches, and a GPU's clocks, start cold). Inputs are the network's raw inputs, numpy in
+gap caches, and a GPU's clocks, start cold), and paced with the infer service's warm-up (one
+untimed call --warm-lead-ms before each, `infer.warm_lead_s`). Inputs are the network's raw inputs, numpy in
 and numpy out (host -> device copies included).
 
     .venv/bin/python bench/bench_gpu.py [--runs 200] [--require-gpu]
@@ -35,6 +36,7 @@ from bench.common import ROOT, percentiles, require, run, timed_ms
 from services.infer.checkpoint import load_checkpoint, load_weights
 from services.infer.model import build_model
 from services.infer.runtime import OnnxPredictor
+from shared.config import InferSettings
 
 ONNX_PROVIDERS = ("TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider")
 TRIGGER_BATCH = 12
@@ -75,6 +77,12 @@ def main() -> None:
     parser.add_argument(
         "--pace-ms", type=float, default=10.0, help="gap before each paced call (the BEHI period)"
     )
+    parser.add_argument(
+        "--warm-lead-ms",
+        type=float,
+        default=InferSettings().warm_lead_s * 1e3,
+        help="the warm-up's lead before each paced call (infer.warm_lead_s)",
+    )
     parser.add_argument("--require-gpu", action="store_true")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
@@ -109,7 +117,11 @@ def main() -> None:
         f"{args.runs} runs (ms), CPU with {args.threads} threads"
     )
     paced = f"1 every {args.pace_ms:g} ms"
-    print(f"{'runtime':28} {'1 BEHI':>17} {paced:>17} {'batch of 12':>17} {'per BEHI in 12':>15}")
+    warmed = f"warmed {args.warm_lead_ms:g} ms before"
+    print(
+        f"{'runtime':28} {'1 BEHI':>17} {paced:>17} {warmed:>21} {'batch of 12':>17} "
+        f"{'per BEHI in 12':>15}"
+    )
     one, twelve = _inputs(1, *shape), _inputs(TRIGGER_BATCH, *shape)
     for name, _, call in runners:
         m1, p1 = percentiles(timed_ms(lambda c=call: c(*one), runs=args.runs, warmup=args.warmup))
@@ -121,11 +133,21 @@ def main() -> None:
                 pace_s=args.pace_ms / 1e3,
             )
         )
+        mw, pw = percentiles(
+            timed_ms(
+                lambda c=call: c(*one),
+                runs=args.runs,
+                warmup=args.warmup,
+                pace_s=args.pace_ms / 1e3,
+                warm_lead_s=args.warm_lead_ms / 1e3,
+            )
+        )
         m12, p12 = percentiles(
             timed_ms(lambda c=call: c(*twelve), runs=args.runs, warmup=args.warmup)
         )
         print(
-            f"{name:28} {m1:8.3f} / {p1:6.3f} {mp:8.3f} / {pp:6.3f} {m12:8.3f} / {p12:6.3f} "
+            f"{name:28} {m1:8.3f} / {p1:6.3f} {mp:8.3f} / {pp:6.3f} {mw:12.3f} / {pw:6.3f} "
+            f"{m12:8.3f} / {p12:6.3f} "
             f"{m12 / TRIGGER_BATCH:15.3f}"
         )
 

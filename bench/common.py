@@ -64,19 +64,30 @@ def percentiles(values: npt.ArrayLike) -> tuple[float, float]:
 
 
 def timed_ms(
-    call: Callable[[], object], *, runs: int, warmup: int, pace_s: float = 0.0
+    call: Callable[[], object],
+    *,
+    runs: int,
+    warmup: int,
+    pace_s: float = 0.0,
+    warm_lead_s: float = 0.0,
 ) -> npt.NDArray[np.float64]:
     """Wall time (ms, shape (runs,)) of each of `runs` calls, after `warmup` untimed ones.
 
     pace_s > 0 sleeps that long before each timed call, as a live stream spaces its calls
     (one BEHI every 10 ms): a call after an idle gap finds its caches cold, and on a shared
     2-core machine that makes it up to 3x slower than the same call back to back.
+    warm_lead_s > 0 (with pace_s) makes one untimed call that long before each timed one, as
+    the infer service warms its model (`infer.warm_lead_s`).
     """
     for _ in range(warmup):
         call()
     samples = np.empty(runs)
     for i in range(runs):
-        if pace_s > 0:
+        if pace_s > 0 and warm_lead_s > 0:
+            time.sleep(max(0.0, pace_s - warm_lead_s))
+            call()
+            time.sleep(warm_lead_s)
+        elif pace_s > 0:
             time.sleep(pace_s)
         start = time.perf_counter()
         call()

@@ -80,3 +80,15 @@ def test_the_pipeline_bench_runs_the_services_in_one_process() -> None:
     # Actuate's own figure came back through its stats: it took the commands in that process.
     handler = result.stdout.rsplit("command -> actuate's handler (its own p50): ", 1)[-1]
     assert float(handler.split()[0]) > 0, result.stdout
+
+
+def test_a_paced_timing_with_a_warm_lead_makes_one_untimed_call_before_each_timed_one() -> None:
+    from bench.common import timed_ms
+
+    calls: list[float] = []
+    samples = timed_ms(lambda: calls.append(0.0), runs=3, warmup=2, pace_s=0.004, warm_lead_s=0.002)
+    assert samples.shape == (3,)
+    assert len(calls) == 2 + 2 * 3
+    plain: list[float] = []
+    timed_ms(lambda: plain.append(0.0), runs=3, warmup=2, pace_s=0.004)
+    assert len(plain) == 2 + 3

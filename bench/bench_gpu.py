@@ -7,8 +7,8 @@ asked for that provider alone, then checked to hold it; its input checks and cal
 included) and on torch's CUDA device where torch has one, and on the CPU in both for the
 ratio, measured in the same run: median and p99 over --runs runs, back to back and, for one
 BEHI, paced as the live stream calls it (one every --pace-ms, 10 by default: after each idle
-gap caches, and a GPU's clocks, start cold), and paced with the infer service's warm-up (one
-untimed call --warm-lead-ms before each, `infer.warm_lead_s`). Inputs are the network's raw inputs, numpy in
+gap caches, and a GPU's clocks, start cold), and paced with one untimed call --warm-lead-ms
+before each (how much of the paced cost is the cold caches). Inputs are the network's raw inputs, numpy in
 and numpy out (host -> device copies included).
 
     .venv/bin/python bench/bench_gpu.py [--runs 200] [--require-gpu]
@@ -36,7 +36,6 @@ from bench.common import ROOT, percentiles, require, run, timed_ms
 from services.infer.checkpoint import load_checkpoint, load_weights
 from services.infer.model import build_model
 from services.infer.runtime import OnnxPredictor
-from shared.config import InferSettings
 
 ONNX_PROVIDERS = ("TensorrtExecutionProvider", "CUDAExecutionProvider", "CPUExecutionProvider")
 TRIGGER_BATCH = 12
@@ -80,8 +79,8 @@ def main() -> None:
     parser.add_argument(
         "--warm-lead-ms",
         type=float,
-        default=InferSettings().warm_lead_s * 1e3,
-        help="the warm-up's lead before each paced call (infer.warm_lead_s)",
+        default=1.0,
+        help="an untimed call this long before each paced one: the warmed column",
     )
     parser.add_argument("--require-gpu", action="store_true")
     args = parser.parse_args()

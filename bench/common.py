@@ -76,8 +76,8 @@ def timed_ms(
     pace_s > 0 sleeps that long before each timed call, as a live stream spaces its calls
     (one BEHI every 10 ms): a call after an idle gap finds its caches cold, and on a shared
     2-core machine that makes it up to 3x slower than the same call back to back.
-    warm_lead_s > 0 (with pace_s) makes one untimed call that long before each timed one, as
-    the infer service warms its model (`infer.warm_lead_s`).
+    warm_lead_s > 0 (with pace_s) makes one untimed call that long before each timed one: the
+    same gap with the caches warm.
     """
     for _ in range(warmup):
         call()

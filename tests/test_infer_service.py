@@ -1,7 +1,6 @@
 """The infer service's hand-off, driven through a stand-in runtime (no zenoh): a BEHI that
 finds inference idle is inferred in the callback that brought it; one that comes while
-another is inferred waits, and the worker runs what waited as one batch; between BEHIs the
-model is warmed once, unpublished, shortly before the next one is due."""
+another is inferred waits, and the worker runs what waited as one batch."""
 
 from __future__ import annotations
 
@@ -28,14 +27,12 @@ class _Watched(Predictor):
         super().__init__(inner.spec, behi=inner.behi, calibration=inner.calibration)
         self.inner = inner
         self.batches: list[tuple[str, int]] = []
-        self.called_s: list[float] = []  # time.monotonic() of each batch
         self.hold = threading.Event()
         self.held = threading.Event()
         self.hold.set()
 
     def predict_full(self, inputs: Any, elapsed_s: Any = None) -> PredictionBatch:
         self.batches.append((threading.current_thread().name, len(inputs)))
-        self.called_s.append(time.monotonic())
         self.held.set()
         self.hold.wait(5.0)
         return self.inner.predict_full(inputs, elapsed_s)
@@ -64,18 +61,10 @@ def _behi(config: RigConfig, index: int) -> Behi:
     )
 
 
-def _config(tiny_onnx: Path, *, warm_lead_s: float = 0.0) -> RigConfig:
-    """The tiny model's rig; no warm-up unless asked (it would add batches to count)."""
-    return parse_config(
-        {
-            "infer": {"model_path": str(tiny_onnx), "warm_lead_s": warm_lead_s},
-            "behi": {"input_size_px": TINY_SIZE_PX},
-        }
+def _service(tiny_onnx: Path) -> tuple[FakeRuntime, _Watched]:
+    config = parse_config(
+        {"infer": {"model_path": str(tiny_onnx)}, "behi": {"input_size_px": TINY_SIZE_PX}}
     )
-
-
-def _service(tiny_onnx: Path, *, warm_lead_s: float = 0.0) -> tuple[FakeRuntime, _Watched]:
-    config = _config(tiny_onnx, warm_lead_s=warm_lead_s)
     runtime = FakeRuntime(config)
     predictor = _Watched(load_predictor(tiny_onnx, "onnx", threads=1))
     InferService(runtime, predictor)  # type: ignore[arg-type]
@@ -142,7 +131,9 @@ class _Outputs(_Watched):
 
 def test_outputs_are_bounded_on_the_wire_and_a_non_finite_one_is_dropped(tiny_onnx: Path) -> None:
     nan, inf = float("nan"), float("inf")
-    config = _config(tiny_onnx)
+    config = parse_config(
+        {"infer": {"model_path": str(tiny_onnx)}, "behi": {"input_size_px": TINY_SIZE_PX}}
+    )
     runtime = FakeRuntime(config)
     rows = [
         (0.25, 0.01, 0.3, 0.02, 0.9),  # as it is
@@ -164,59 +155,5 @@ def test_outputs_are_bounded_on_the_wire_and_a_non_finite_one_is_dropped(tiny_on
         ]
         assert all(type(v) is float for row in got for v in row if v is not None)
         assert runtime.counts == {"dropped": 1}
-    finally:
-        runtime.stop_event.set()
-
-
-def _wait_for(condition: Any, timeout_s: float = 5.0) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while not condition() and time.monotonic() < deadline:
-        time.sleep(0.002)
-    return bool(condition())
-
-
-def test_the_model_is_warmed_once_before_the_next_behi_is_due_and_nothing_is_published(
-    tiny_onnx: Path,
-) -> None:
-    runtime, predictor = _service(tiny_onnx, warm_lead_s=0.004)
-    try:
-        sent_s = time.monotonic()
-        runtime.handlers[runtime.keys.behi](_behi(runtime.config, 0))
-        assert _wait_for(lambda: len(predictor.batches) == 2)
-        time.sleep(0.05)  # BEHI 1 was due 10 ms after BEHI 0: no second warm-up without it
-        assert predictor.batches == [(threading.current_thread().name, 1), ("infer-warm", 1)]
-        # Due at its arrival + behi.period_s - infer.warm_lead_s: 6 ms after it, not before.
-        assert predictor.called_s[1] - sent_s >= 0.0055
-        assert [p.index for p in _predictions(runtime)] == [0]
-    finally:
-        runtime.stop_event.set()
-
-
-def test_a_behi_that_comes_during_the_warm_up_is_inferred_after_it(tiny_onnx: Path) -> None:
-    runtime, predictor = _service(tiny_onnx, warm_lead_s=0.009)
-    try:
-        on_behi = runtime.handlers[runtime.keys.behi]
-        on_behi(_behi(runtime.config, 0))
-        predictor.held.clear()
-        predictor.hold.clear()
-        assert predictor.held.wait(5.0)  # the warm-up holds the model
-        assert predictor.batches[-1][0] == "infer-warm"
-        on_behi(_behi(runtime.config, 1))  # returns at once: queued behind it
-        assert [p.index for p in _predictions(runtime)] == [0]
-        predictor.hold.set()
-        assert _wait_for(lambda: len(_predictions(runtime)) == 2)
-        assert [p.index for p in _predictions(runtime)] == [0, 1]
-        assert ("infer", 1) in predictor.batches
-        assert runtime.counts.get("dropped", 0) == 0
-    finally:
-        runtime.stop_event.set()
-
-
-def test_no_warm_up_when_it_is_off(tiny_onnx: Path) -> None:
-    runtime, predictor = _service(tiny_onnx, warm_lead_s=0.0)
-    try:
-        runtime.handlers[runtime.keys.behi](_behi(runtime.config, 0))
-        time.sleep(0.05)
-        assert predictor.batches == [(threading.current_thread().name, 1)]
     finally:
         runtime.stop_event.set()

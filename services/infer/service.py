@@ -4,9 +4,7 @@ Every BEHI is inferred while the next one accumulates (streaming), so a decision
 inference after its window closed. While inference keeps up, a BEHI is inferred right in the
 callback that received it: no queue, no thread to wake. One that arrives while another is being
 inferred is queued, and a worker thread drains whatever has queued up as one batch (a slow
-laptop, a cold start), never an unbounded backlog. Between BEHIs a second thread warms the
-model: `infer.warm_lead_s` before the next BEHI is due it runs the last input once more,
-unpublished, so that the BEHI does not find the model's caches cold after the 10 ms gap.
+laptop, a cold start), never an unbounded backlog.
 """
 
 from __future__ import annotations
@@ -95,17 +93,8 @@ class InferService:
         self._busy = threading.Lock()
         self._pub = runtime.publisher(topology.PREDICTION)
         self._worker = threading.Thread(target=self._work, name="infer", daemon=True)
-        # The last input inferred and when to run it again (wall ns; None: nothing due),
-        # written under _busy; _replan wakes the warming thread when that time moves.
-        self._last_input: tuple[np.ndarray, np.ndarray] | None = None
-        self._warm_at_ns: int | None = None
-        self._replan = threading.Event()
-        self._period_ns = int(runtime.config.behi.period_s * 1e9)
-        self._warm_lead_ns = int(runtime.config.infer.warm_lead_s * 1e9)
         runtime.subscribe(topology.BEHI, self.on_behi)
         self._worker.start()
-        if self._warm_lead_ns > 0:
-            threading.Thread(target=self._warm_loop, name="infer-warm", daemon=True).start()
 
     def on_behi(self, message: Behi) -> None:
         size = self.runtime.config.behi.input_size_px
@@ -156,32 +145,6 @@ class InferService:
                 # while it ran goes in one batch.
                 self._run([first, *self._queued()])
 
-    def _warm_loop(self) -> None:
-        """Sleep until the warm-up falls due (or is moved by a newer BEHI), then run it."""
-        stop = self.runtime.stop_event
-        while not stop.is_set():
-            warm_at = self._warm_at_ns
-            wait_s = 0.5 if warm_at is None else (warm_at - now_ns()) / 1e9
-            if wait_s > 0:
-                if self._replan.wait(wait_s):
-                    self._replan.clear()
-                continue
-            self._warm_at_ns = None
-            self._warm()
-
-    def _warm(self) -> None:
-        """Run the last input once, unpublished, unless a BEHI is being inferred. A BEHI that
-        arrives meanwhile is queued, as during any inference, and the worker runs it after."""
-        last = self._last_input
-        if last is None or not self._busy.acquire(blocking=False):
-            return
-        try:
-            self.predictor.predict_full(*last)
-        except Exception:
-            log.exception("warming the model failed")
-        finally:
-            self._busy.release()
-
     def _run(self, batch: list[tuple[Behi, int]]) -> None:
         try:
             self._infer(batch)
@@ -227,11 +190,6 @@ class InferService:
             )
             self.runtime.record_latency("behi->predict", (done_ns - message.stamps.behi_ns) / 1e6)
             self.runtime.record_latency("queue+infer", (done_ns - received_ns) / 1e6)
-        if self._warm_lead_ns > 0:
-            # After the publications: the warming thread's wake is off the decision path.
-            self._last_input = (images[-1:], elapsed[-1:])
-            self._warm_at_ns = batch[-1][1] + self._period_ns - self._warm_lead_ns
-            self._replan.set()
 
 
 def serving(

@@ -73,8 +73,3 @@ class InferSettings(Settings):
     # A .pt checkpoint for runtime "torch", an exported .onnx for runtime "onnx".
     model_path: str = Field("models/behi.onnx", min_length=1)
     threads: int = Field(2, ge=1, le=256)
-    # Ours: this long before the next BEHI is due (the last one's arrival + behi.period_s),
-    # the idle service runs the model once on the last input and discards the result, so the
-    # BEHI finds the model's caches and threads warm (one that waited the 10 ms gap runs
-    # 2-3x slower on a shared machine). 0 turns it off.
-    warm_lead_s: float = Field(0.001, ge=0, le=0.1)

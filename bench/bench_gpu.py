@@ -122,28 +122,27 @@ def main() -> None:
         f"{'per BEHI in 12':>15}"
     )
     one, twelve = _inputs(1, *shape), _inputs(TRIGGER_BATCH, *shape)
+
+    def median_p99(
+        call: Runner,
+        inputs: tuple[npt.NDArray[np.float32], npt.NDArray[np.float32]],
+        pace_ms: float = 0.0,
+        warm_lead_ms: float = 0.0,
+    ) -> tuple[float, float]:
+        samples = timed_ms(
+            lambda: call(*inputs),
+            runs=args.runs,
+            warmup=args.warmup,
+            pace_s=pace_ms / 1e3,
+            warm_lead_s=warm_lead_ms / 1e3,
+        )
+        return percentiles(samples)
+
     for name, _, call in runners:
-        m1, p1 = percentiles(timed_ms(lambda c=call: c(*one), runs=args.runs, warmup=args.warmup))
-        mp, pp = percentiles(
-            timed_ms(
-                lambda c=call: c(*one),
-                runs=args.runs,
-                warmup=args.warmup,
-                pace_s=args.pace_ms / 1e3,
-            )
-        )
-        mw, pw = percentiles(
-            timed_ms(
-                lambda c=call: c(*one),
-                runs=args.runs,
-                warmup=args.warmup,
-                pace_s=args.pace_ms / 1e3,
-                warm_lead_s=args.warm_lead_ms / 1e3,
-            )
-        )
-        m12, p12 = percentiles(
-            timed_ms(lambda c=call: c(*twelve), runs=args.runs, warmup=args.warmup)
-        )
+        m1, p1 = median_p99(call, one)
+        mp, pp = median_p99(call, one, args.pace_ms)
+        mw, pw = median_p99(call, one, args.pace_ms, args.warm_lead_ms)
+        m12, p12 = median_p99(call, twelve)
         print(
             f"{name:28} {m1:8.3f} / {p1:6.3f} {mp:8.3f} / {pp:6.3f} {mw:12.3f} / {pw:6.3f} "
             f"{m12:8.3f} / {p12:6.3f} "

@@ -9,9 +9,13 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import time
 from pathlib import Path
 
+import numpy as np
 import pytest
+
+from bench.common import timed_ms
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -83,12 +87,16 @@ def test_the_pipeline_bench_runs_the_services_in_one_process() -> None:
 
 
 def test_a_paced_timing_with_a_warm_lead_makes_one_untimed_call_before_each_timed_one() -> None:
-    from bench.common import timed_ms
-
     calls: list[float] = []
-    samples = timed_ms(lambda: calls.append(0.0), runs=3, warmup=2, pace_s=0.004, warm_lead_s=0.002)
+    samples = timed_ms(
+        lambda: calls.append(time.monotonic()), runs=3, warmup=2, pace_s=0.01, warm_lead_s=0.004
+    )
     assert samples.shape == (3,)
     assert len(calls) == 2 + 2 * 3
+    # Each timed call comes the lead after its untimed one, and the pace after the last call.
+    paced = np.diff(calls[2:])
+    assert np.all(paced[0::2] >= 0.004)
+    assert np.all(paced[1::2] >= 0.006)
     plain: list[float] = []
     timed_ms(lambda: plain.append(0.0), runs=3, warmup=2, pace_s=0.004)
     assert len(plain) == 2 + 3

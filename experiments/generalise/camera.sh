@@ -26,16 +26,7 @@ FAST_SHOTS=$((SHOTS / 2))
 . "$(dirname "$0")/recipe.sh"
 mkdir -p "$OUT"
 # shellcheck disable=SC2086
-[ -f "$OUT/train.npz" ] || {
-  $EVC dataset generate "$OUT/train" --shots "$SHOTS" --seed 1000 --force --jobs 2 $SIDESPIN $NOCAM
-  $EVC dataset samples "$OUT/train" "$OUT/train.npz"
-}
-# shellcheck disable=SC2086
-[ -f "$OUT/train-fast.npz" ] || {
-  $EVC dataset generate "$OUT/train-fast" --shots "$FAST_SHOTS" --seed 1500 --force --jobs 2 \
-    $SIDESPIN $FAST $NOCAM
-  $EVC dataset samples "$OUT/train-fast" "$OUT/train-fast.npz"
-}
+draw_shots "$OUT" "$SHOTS" $NOCAM
 for split in train train-fast; do
   n=$SHOTS; [ "$split" = train-fast ] && n=$FAST_SHOTS
   [ -f "$OUT/control-$split.npz" ] || $PY -c "
@@ -46,22 +37,10 @@ save_sampleset(sys.argv[2], load_sampleset(sys.argv[1]).subset(range(int(sys.arg
 done
 for name in nocam control; do
   prefix=""; [ "$name" = control ] && prefix="control-"
-  [ -f "$OUT/$name.pt" ] || $EVC train --init "$MODEL" --out "$OUT/$name.pt" \
-    --samples "$OUT/${prefix}train.npz" --samples "$OUT/${prefix}train-fast.npz" \
-    --samples "$DATA/neg-train.npz" \
-    --val "$DATA/val.npz" --val "$DATA/val-fast.npz" --val "$DATA/neg-val.npz" \
-    --epochs "$EPOCHS" --lr 1e-4 --lr-schedule cosine --batch 32 --seed 0 --threads 2 \
-    --thickness-augment 0.5 --no-progress | tee "$OUT/$name.log"
-done
-compare="--compare emulator=$EMU/emu40.npz --compare nominal-fast=$DATA/test-fast.npz"
-compare="$compare --compare val=$DATA/val.npz --compare val-fast=$DATA/val-fast.npz"
-for set in "$ENDS"/*.npz; do
-  compare="$compare --compare $(basename "$set" .npz)=$set"
+  tune "$MODEL" "$OUT/$name.pt" "$DATA" "$OUT/${prefix}train.npz" "$OUT/${prefix}train-fast.npz"
 done
 for name in nocam control; do
   [ -f "$OUT/eval-$name.md" ] && continue  # judged before: delete the report to judge again
-  # shellcheck disable=SC2086
-  $EVC eval --model "$OUT/$name.pt" --samples "$DATA/test.npz" $compare \
-    --negatives "$DATA/neg-test.npz" --out "$OUT/eval-$name.md" >/dev/null
+  judge_tuned "$OUT/$name.pt" "$OUT/eval-$name.md" "$DATA" "$EMU" "$ENDS"
   echo "$name: $OUT/eval-$name.md"
 done

@@ -24,3 +24,54 @@ judge() {
   done
   [ -f "$out" ] || $EVC eval --model "$model" --samples "$test" "${compare[@]}" --out "$out" >/dev/null
 }
+
+# draw_shots OUT SHOTS [--set ...]: OUT/train.npz, SHOTS shots at 7-13 m/s (seed 1000), and
+# OUT/train-fast.npz, SHOTS/2 at 13-20 m/s (seed 1500), drawn with the recipe's sidespin and
+# the given settings; each kept where it is there already.
+draw_shots() {
+  local out=$1 shots=$2
+  shift 2
+  [ -f "$out/train.npz" ] || {
+    # shellcheck disable=SC2086
+    $EVC dataset generate "$out/train" --shots "$shots" --seed 1000 --force --jobs 2 $SIDESPIN "$@"
+    $EVC dataset samples "$out/train" "$out/train.npz"
+  }
+  [ -f "$out/train-fast.npz" ] || {
+    # shellcheck disable=SC2086
+    $EVC dataset generate "$out/train-fast" --shots "$((shots / 2))" --seed 1500 --force \
+      --jobs 2 $SIDESPIN $FAST "$@"
+    $EVC dataset samples "$out/train-fast" "$out/train-fast.npz"
+  }
+}
+
+# judge_tuned MODEL OUT DATA EMU ENDS: `evcatcher eval` of a fine-tuned MODEL on DATA's nominal
+# test set beside the emulator's shots (EMU/emu40.npz), DATA's 13-20 m/s test set and
+# validation shots and every range end of ENDS, with DATA's negatives; kept where OUT is there.
+judge_tuned() {
+  local model=$1 out=$2 data=$3 emu=$4 ends=$5
+  local compare=(--compare "emulator=$emu/emu40.npz" --compare "nominal-fast=$data/test-fast.npz")
+  compare+=(--compare "val=$data/val.npz" --compare "val-fast=$data/val-fast.npz")
+  local set
+  for set in "$ends"/*.npz; do
+    compare+=(--compare "$(basename "$set" .npz)=$set")
+  done
+  [ -f "$out" ] || $EVC eval --model "$model" --samples "$data/test.npz" "${compare[@]}" \
+    --negatives "$data/neg-test.npz" --out "$out" >/dev/null
+}
+
+# tune INIT OUT DATA SAMPLES...: INIT fine-tuned for the caller's EPOCHS epochs into OUT (its log
+# beside it, OUT without .pt + .log) on the SAMPLES and DATA's negatives, validated on DATA's
+# validation shots, as every fine-tuning of this folder is; kept where OUT is there.
+tune() {
+  local init=$1 out=$2 data=$3
+  shift 3
+  local samples=() set
+  for set in "$@"; do
+    samples+=(--samples "$set")
+  done
+  [ -f "$out" ] || $EVC train --init "$init" --out "$out" "${samples[@]}" \
+    --samples "$data/neg-train.npz" \
+    --val "$data/val.npz" --val "$data/val-fast.npz" --val "$data/neg-val.npz" \
+    --epochs "$EPOCHS" --lr 1e-4 --lr-schedule cosine --batch 32 --seed 0 --threads 2 \
+    --thickness-augment 0.5 --no-progress | tee "${out%.pt}.log"
+}

@@ -16,33 +16,12 @@ EMU=${EMU:-runs/emulate}
 EVC=${EVC:-.venv/bin/evcatcher}
 SHOTS=${SHOTS:-1600}
 EPOCHS=${EPOCHS:-2}
-FAST_SHOTS=$((SHOTS / 2))
 WIDER=${WIDER:---set sensor_ranges.wall_mean=[0.05,0.7] --set sensor_ranges.threshold_on=[0.04,0.7] --set sensor_ranges.threshold_off=[0.04,0.7]}
 # shellcheck source=experiments/generalise/recipe.sh
 . "$(dirname "$0")/recipe.sh"
 mkdir -p "$OUT"
 # shellcheck disable=SC2086
-[ -f "$OUT/train.npz" ] || {
-  $EVC dataset generate "$OUT/train" --shots "$SHOTS" --seed 1000 --force --jobs 2 $SIDESPIN $WIDER
-  $EVC dataset samples "$OUT/train" "$OUT/train.npz"
-}
-# shellcheck disable=SC2086
-[ -f "$OUT/train-fast.npz" ] || {
-  $EVC dataset generate "$OUT/train-fast" --shots "$FAST_SHOTS" --seed 1500 --force --jobs 2 \
-    $SIDESPIN $FAST $WIDER
-  $EVC dataset samples "$OUT/train-fast" "$OUT/train-fast.npz"
-}
-[ -f "$OUT/wider.pt" ] || $EVC train --init "$MODEL" --out "$OUT/wider.pt" \
-  --samples "$OUT/train.npz" --samples "$OUT/train-fast.npz" --samples "$DATA/neg-train.npz" \
-  --val "$DATA/val.npz" --val "$DATA/val-fast.npz" --val "$DATA/neg-val.npz" \
-  --epochs "$EPOCHS" --lr 1e-4 --lr-schedule cosine --batch 32 --seed 0 --threads 2 \
-  --thickness-augment 0.5 --no-progress | tee "$OUT/wider.log"
-compare="--compare emulator=$EMU/emu40.npz --compare nominal-fast=$DATA/test-fast.npz"
-compare="$compare --compare val=$DATA/val.npz --compare val-fast=$DATA/val-fast.npz"
-for set in "$ENDS"/*.npz; do
-  compare="$compare --compare $(basename "$set" .npz)=$set"
-done
-# shellcheck disable=SC2086
-[ -f "$OUT/eval-wider.md" ] || $EVC eval --model "$OUT/wider.pt" --samples "$DATA/test.npz" \
-  $compare --negatives "$DATA/neg-test.npz" --out "$OUT/eval-wider.md" >/dev/null
+draw_shots "$OUT" "$SHOTS" $WIDER
+tune "$MODEL" "$OUT/wider.pt" "$DATA" "$OUT/train.npz" "$OUT/train-fast.npz"
+judge_tuned "$OUT/wider.pt" "$OUT/eval-wider.md" "$DATA" "$EMU" "$ENDS"
 echo "wider: $OUT/eval-wider.md (against ${CAMERA:-runs/camera}/eval-control.md)"

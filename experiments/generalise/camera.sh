@@ -13,11 +13,6 @@
 #   [MODEL=models/behi.pt] [SHOTS=1600] [EPOCHS=2] bash experiments/generalise/camera.sh OUT
 set -euo pipefail
 OUT=${1:?output folder}
-MODEL=${MODEL:-models/behi.pt}
-DATA=${MODEL_DATA:-runs/model}
-ENDS=${ENDS:-runs/sensor-extremes}
-EMU=${EMU:-runs/emulate}
-EVC=${EVC:-.venv/bin/evcatcher}
 PY=${PY:-.venv/bin/python}
 SHOTS=${SHOTS:-1600}
 EPOCHS=${EPOCHS:-2}
@@ -37,10 +32,10 @@ save_sampleset(sys.argv[2], load_sampleset(sys.argv[1]).subset(range(int(sys.arg
 done
 for name in nocam control; do
   prefix=""; [ "$name" = control ] && prefix="control-"
-  tune "$MODEL" "$OUT/$name.pt" "$DATA" "$OUT/${prefix}train.npz" "$OUT/${prefix}train-fast.npz"
+  tune "$MODEL" "$OUT/$name.pt" 0.5 "$OUT/${prefix}train.npz" "$OUT/${prefix}train-fast.npz"
 done
 for name in nocam control; do
   [ -f "$OUT/eval-$name.md" ] && continue  # judged before: delete the report to judge again
-  judge_tuned "$OUT/$name.pt" "$OUT/eval-$name.md" "$DATA" "$EMU" "$ENDS"
+  judge_tuned "$OUT/$name.pt" "$OUT/eval-$name.md"
   echo "$name: $OUT/eval-$name.md"
 done

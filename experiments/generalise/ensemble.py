@@ -22,8 +22,7 @@ from evcatcher.evaluate import DEADLINE_S, Predictions, evaluate, predict_all
 from services.actuate.records import PositionRecords
 from services.estimate.policy import rail_move_time
 from services.infer.runtime import load_predictor
-from shared.config import RigConfig
-from shared.config.rig import load_config
+from shared.config import RigConfig, load_config
 from shared.sampleset import SampleSet, load_sampleset
 
 JUDGED = (("deadline", "drag"), ("hardware", "drag"), ("hardware", "line"))

@@ -10,9 +10,6 @@ set -euo pipefail
 OUT=${1:?output folder}
 TSURF=${TSURF:-runs/tsurf}
 T=$TSURF/two
-DATA=${MODEL_DATA:-runs/model}
-EMU=${EMU:-runs/emulate}
-EVC=${EVC:-.venv/bin/evcatcher}
 # shellcheck source=experiments/generalise/recipe.sh
 . "$(dirname "$0")/recipe.sh"
 mkdir -p "$OUT"

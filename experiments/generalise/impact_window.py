@@ -21,8 +21,7 @@ from evcatcher.evaluate import predict_all, run_policy
 from services.actuate.records import PositionRecords
 from services.estimate.policy import rail_move_time
 from services.infer.runtime import load_predictor
-from shared.config import TRIGGER_MODES
-from shared.config.rig import load_config
+from shared.config import TRIGGER_MODES, load_config
 from shared.sampleset import load_sampleset
 
 

@@ -1,6 +1,15 @@
-# Sourced by the experiments of this folder: the shipped recipe's flight and camera settings
-# and its from-scratch training flags (Makefile `model`), without negatives or presence head.
+# Sourced by the experiments of this folder: their inputs, the shipped recipe's flight and
+# camera settings and its from-scratch training flags (Makefile `model`, without negatives or
+# presence head), and the steps they share: drawing shots, fine-tuning, judging.
 # shellcheck shell=bash
+# The inputs the scripts read, each overridable from the environment: the model a fine-tuning
+# starts from, the shipped recipe's data (`make model-data`), the sensor range ends
+# (experiments/sensor_ranges/extremes.sh), the independent emulator's shots, the command.
+MODEL=${MODEL:-models/behi.pt}
+DATA=${MODEL_DATA:-runs/model}
+ENDS=${ENDS:-runs/sensor-extremes}
+EMU=${EMU:-runs/emulate}
+EVC=${EVC:-.venv/bin/evcatcher}
 SIDESPIN="--set launcher.spin_axis_tilt_min_deg=-25 --set launcher.spin_axis_tilt_max_deg=25"
 FAST="--set launcher.speed_min_mps=13 --set launcher.speed_max_mps=20"
 # The camera as calibrated (no pose or intrinsics drawn per shot).
@@ -44,34 +53,37 @@ draw_shots() {
   }
 }
 
-# judge_tuned MODEL OUT DATA EMU ENDS: `evcatcher eval` of a fine-tuned MODEL on DATA's nominal
-# test set beside the emulator's shots (EMU/emu40.npz), DATA's 13-20 m/s test set and
-# validation shots and every range end of ENDS, with DATA's negatives; kept where OUT is there.
+# judge_tuned MODEL OUT [--compare ...]: `evcatcher eval` of a fine-tuned MODEL on DATA's
+# nominal test set beside the emulator's shots (EMU/emu40.npz), any further --compare
+# arguments, DATA's 13-20 m/s test set and validation shots and every range end of ENDS, with
+# DATA's negatives; kept where OUT is there.
 judge_tuned() {
-  local model=$1 out=$2 data=$3 emu=$4 ends=$5
-  local compare=(--compare "emulator=$emu/emu40.npz" --compare "nominal-fast=$data/test-fast.npz")
-  compare+=(--compare "val=$data/val.npz" --compare "val-fast=$data/val-fast.npz")
+  local model=$1 out=$2
+  shift 2
+  local compare=(--compare "emulator=$EMU/emu40.npz" "$@" --compare "nominal-fast=$DATA/test-fast.npz")
+  compare+=(--compare "val=$DATA/val.npz" --compare "val-fast=$DATA/val-fast.npz")
   local set
-  for set in "$ends"/*.npz; do
+  for set in "$ENDS"/*.npz; do
     compare+=(--compare "$(basename "$set" .npz)=$set")
   done
-  [ -f "$out" ] || $EVC eval --model "$model" --samples "$data/test.npz" "${compare[@]}" \
-    --negatives "$data/neg-test.npz" --out "$out" >/dev/null
+  [ -f "$out" ] || $EVC eval --model "$model" --samples "$DATA/test.npz" "${compare[@]}" \
+    --negatives "$DATA/neg-test.npz" --out "$out" >/dev/null
 }
 
-# tune INIT OUT DATA SAMPLES...: INIT fine-tuned for the caller's EPOCHS epochs into OUT (its log
-# beside it, OUT without .pt + .log) on the SAMPLES and DATA's negatives, validated on DATA's
-# validation shots, as every fine-tuning of this folder is; kept where OUT is there.
+# tune INIT OUT THICKNESS SAMPLES...: INIT fine-tuned for the caller's EPOCHS epochs into OUT
+# (its log beside it, OUT without .pt + .log) on the SAMPLES and DATA's negatives, validated
+# on DATA's validation shots, with `--thickness-augment THICKNESS` (the shipped recipe's 0.5),
+# as every fine-tuning of this folder is; kept where OUT is there.
 tune() {
-  local init=$1 out=$2 data=$3
+  local init=$1 out=$2 thickness=$3
   shift 3
   local samples=() set
   for set in "$@"; do
     samples+=(--samples "$set")
   done
   [ -f "$out" ] || $EVC train --init "$init" --out "$out" "${samples[@]}" \
-    --samples "$data/neg-train.npz" \
-    --val "$data/val.npz" --val "$data/val-fast.npz" --val "$data/neg-val.npz" \
+    --samples "$DATA/neg-train.npz" \
+    --val "$DATA/val.npz" --val "$DATA/val-fast.npz" --val "$DATA/neg-val.npz" \
     --epochs "$EPOCHS" --lr 1e-4 --lr-schedule cosine --batch 32 --seed 0 --threads 2 \
-    --thickness-augment 0.5 --no-progress | tee "${out%.pt}.log"
+    --thickness-augment "$thickness" --no-progress | tee "${out%.pt}.log"
 }

@@ -11,37 +11,21 @@
 #   [MODEL=models/behi.pt] [EPOCHS=2] [SHARE=0.5] bash experiments/generalise/thickness.sh OUT
 set -euo pipefail
 OUT=${1:?output folder}
-MODEL=${MODEL:-models/behi.pt}
-DATA=${MODEL_DATA:-runs/model}
-ENDS=${ENDS:-runs/sensor-extremes}
-EMU=${EMU:-runs/emulate}
-EVC=${EVC:-.venv/bin/evcatcher}
 EPOCHS=${EPOCHS:-2}
 SHARE=${SHARE:-0.5}
+# shellcheck source=experiments/generalise/recipe.sh
+. "$(dirname "$0")/recipe.sh"
 mkdir -p "$OUT"
 models="base plain thick control"
 [ -f "$OUT/plain/behi.pt" ] || make -o model-data -o setup model MODEL_DATA="$DATA" \
   MODEL_OUT="$OUT/plain" MODEL_REPORTS="$OUT/plain" MODEL_EXTRA="--thickness-augment 0"
 for name in thick control; do
   share=$SHARE; [ "$name" = control ] && share=0
-  [ -f "$OUT/$name.pt" ] || $EVC train --init "$OUT/plain/behi.pt" --out "$OUT/$name.pt" \
-    --samples "$DATA/train.npz" --samples "$DATA/train-fast.npz" --samples "$DATA/neg-train.npz" \
-    --val "$DATA/val.npz" --val "$DATA/val-fast.npz" --val "$DATA/neg-val.npz" \
-    --epochs "$EPOCHS" --lr 1e-4 --lr-schedule cosine --batch 32 --seed 0 --threads 2 \
-    --thickness-augment "$share" --no-progress | tee "$OUT/$name.log"
-done
-compare="--compare emulator=$EMU/emu40.npz --compare emulator-fast=$EMU/emu40-fast.npz"
-compare="$compare --compare nominal-fast=$DATA/test-fast.npz"
-# The drawn-sensor validation shots (30 BEHIs each: the hardware mode's figures hold there).
-compare="$compare --compare val=$DATA/val.npz --compare val-fast=$DATA/val-fast.npz"
-for set in "$ENDS"/*.npz; do
-  compare="$compare --compare $(basename "$set" .npz)=$set"
+  tune "$OUT/plain/behi.pt" "$OUT/$name.pt" "$share" "$DATA/train.npz" "$DATA/train-fast.npz"
 done
 for name in $models; do
   pt=$OUT/$name.pt; [ "$name" = base ] && pt=$MODEL; [ "$name" = plain ] && pt=$OUT/plain/behi.pt
   [ -f "$OUT/eval-$name.md" ] && continue  # judged before: delete the report to judge again
-  # shellcheck disable=SC2086
-  $EVC eval --model "$pt" --samples "$DATA/test.npz" $compare \
-    --negatives "$DATA/neg-test.npz" --out "$OUT/eval-$name.md" >/dev/null
+  judge_tuned "$pt" "$OUT/eval-$name.md" --compare "emulator-fast=$EMU/emu40-fast.npz"
   echo "$name: $OUT/eval-$name.md"
 done

@@ -13,10 +13,6 @@
 set -euo pipefail
 OUT=${1:?output folder}
 SRC=${SRC:-runs/camera}
-DATA=${MODEL_DATA:-runs/model}
-ENDS=${ENDS:-runs/sensor-extremes}
-EMU=${EMU:-runs/emulate}
-EVC=${EVC:-.venv/bin/evcatcher}
 EPOCHS=${EPOCHS:-5}
 AGES=${AGES:-[0.01, 0.02, 0.04, 0.08]}
 # shellcheck source=experiments/generalise/recipe.sh

@@ -11,7 +11,6 @@ set -euo pipefail
 OUT=${1:?output folder}
 TSURF=${TSURF:-runs/tsurf}
 SETS=${SETS:-$TSURF/two}
-EVC=${EVC:-.venv/bin/evcatcher}
 SHOTS=${SHOTS:-1600}
 EPOCHS=${EPOCHS:-5}
 FAST_SHOTS=$((SHOTS / 2))

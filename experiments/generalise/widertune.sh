@@ -9,11 +9,6 @@
 #   [MODEL=models/behi.pt] [SHOTS=1600] [EPOCHS=2] [WIDER="--set ..."] bash experiments/generalise/widertune.sh OUT
 set -euo pipefail
 OUT=${1:?output folder}
-MODEL=${MODEL:-models/behi.pt}
-DATA=${MODEL_DATA:-runs/model}
-ENDS=${ENDS:-runs/sensor-extremes}
-EMU=${EMU:-runs/emulate}
-EVC=${EVC:-.venv/bin/evcatcher}
 SHOTS=${SHOTS:-1600}
 EPOCHS=${EPOCHS:-2}
 WIDER=${WIDER:---set sensor_ranges.wall_mean=[0.05,0.7] --set sensor_ranges.threshold_on=[0.04,0.7] --set sensor_ranges.threshold_off=[0.04,0.7]}
@@ -22,6 +17,6 @@ WIDER=${WIDER:---set sensor_ranges.wall_mean=[0.05,0.7] --set sensor_ranges.thre
 mkdir -p "$OUT"
 # shellcheck disable=SC2086
 draw_shots "$OUT" "$SHOTS" $WIDER
-tune "$MODEL" "$OUT/wider.pt" "$DATA" "$OUT/train.npz" "$OUT/train-fast.npz"
-judge_tuned "$OUT/wider.pt" "$OUT/eval-wider.md" "$DATA" "$EMU" "$ENDS"
+tune "$MODEL" "$OUT/wider.pt" 0.5 "$OUT/train.npz" "$OUT/train-fast.npz"
+judge_tuned "$OUT/wider.pt" "$OUT/eval-wider.md"
 echo "wider: $OUT/eval-wider.md (against ${CAMERA:-runs/camera}/eval-control.md)"

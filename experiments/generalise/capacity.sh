@@ -9,14 +9,9 @@
 #   [TSURF=runs/tsurf] bash experiments/generalise/capacity.sh OUT
 set -euo pipefail
 OUT=${1:?output folder}
-TSURF=${TSURF:-runs/tsurf}
-T=$TSURF/two
 # shellcheck source=experiments/generalise/recipe.sh
 . "$(dirname "$0")/recipe.sh"
 mkdir -p "$OUT"
-# shellcheck disable=SC2086
-[ -f "$OUT/paper.pt" ] || $EVC train --samples "$T/train.npz" --samples "$T/train-fast.npz" \
-  --val "$T/val.npz" --out "$OUT/paper.pt" --epochs 5 $SCRATCH --variant paper \
-  | tee "$OUT/paper.log"
-judge "$OUT/paper.pt" "$T/test.npz" "$OUT/eval-paper.md" "$T"
+train_two "$OUT/paper.pt" --variant paper
+judge "$OUT/paper.pt" "$TSURF/two/test.npz" "$OUT/eval-paper.md" "$TSURF/two"
 echo "paper: $OUT/eval-paper.md (against $TSURF/eval-two.md)"

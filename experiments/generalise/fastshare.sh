@@ -8,15 +8,11 @@
 #   [TSURF=runs/tsurf] [DATA=runs/model] [EMU=runs/emulate] bash experiments/generalise/fastshare.sh OUT
 set -euo pipefail
 OUT=${1:?output folder}
-TSURF=${TSURF:-runs/tsurf}
-T=$TSURF/two
 # shellcheck source=experiments/generalise/recipe.sh
 . "$(dirname "$0")/recipe.sh"
+T=$TSURF/two
 mkdir -p "$OUT"
-# shellcheck disable=SC2086
-[ -f "$OUT/fast2.pt" ] || $EVC train --samples "$T/train.npz" --samples "$T/train-fast.npz" \
-  --samples "$T/train-fast.npz" --val "$T/val.npz" --out "$OUT/fast2.pt" --epochs 5 $SCRATCH \
-  | tee "$OUT/fast2.log"
+train_two "$OUT/fast2.pt" --samples "$T/train-fast.npz"
 for model in "$TSURF/two.pt" "$OUT/fast2.pt"; do
   name=$(basename "$model" .pt)
   [ -f "$OUT/eval-$name.md" ] || $EVC eval --model "$model" --samples "$T/test.npz" \

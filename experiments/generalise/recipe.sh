@@ -10,6 +10,8 @@ DATA=${MODEL_DATA:-runs/model}
 ENDS=${ENDS:-runs/sensor-extremes}
 EMU=${EMU:-runs/emulate}
 EVC=${EVC:-.venv/bin/evcatcher}
+# timesurface.sh's output, whose two-channel arm (`two`) later experiments train beside.
+TSURF=${TSURF:-runs/tsurf}
 SIDESPIN="--set launcher.spin_axis_tilt_min_deg=-25 --set launcher.spin_axis_tilt_max_deg=25"
 FAST="--set launcher.speed_min_mps=13 --set launcher.speed_max_mps=20"
 # The camera as calibrated (no pose or intrinsics drawn per shot).
@@ -86,4 +88,17 @@ tune() {
     --val "$DATA/val.npz" --val "$DATA/val-fast.npz" --val "$DATA/neg-val.npz" \
     --epochs "$EPOCHS" --lr 1e-4 --lr-schedule cosine --batch 32 --seed 0 --threads 2 \
     --thickness-augment "$thickness" --no-progress | tee "${out%.pt}.log"
+}
+
+# train_two OUT.pt [ARGS...]: from scratch as timesurface.sh's `two` arm (its training and
+# validation shots in TSURF/two, 5 epochs, SCRATCH), ARGS after SCRATCH's flags (a later flag
+# wins; more --samples add to its two), the log beside it (OUT without .pt + .log); kept where
+# OUT is there.
+train_two() {
+  local out=$1
+  shift
+  # shellcheck disable=SC2086
+  [ -f "$out" ] || $EVC train --samples "$TSURF/two/train.npz" \
+    --samples "$TSURF/two/train-fast.npz" --val "$TSURF/two/val.npz" --out "$out" --epochs 5 \
+    $SCRATCH "$@" | tee "${out%.pt}.log"
 }

@@ -9,14 +9,13 @@
 #   [TSURF=runs/tsurf] [SHOTS=1600] [EPOCHS=5] [WIDER="--set ..."] bash experiments/generalise/wider.sh OUT
 set -euo pipefail
 OUT=${1:?output folder}
-TSURF=${TSURF:-runs/tsurf}
+# shellcheck source=experiments/generalise/recipe.sh
+. "$(dirname "$0")/recipe.sh"
 SETS=${SETS:-$TSURF/two}
 SHOTS=${SHOTS:-1600}
 EPOCHS=${EPOCHS:-5}
 FAST_SHOTS=$((SHOTS / 2))
 WIDER=${WIDER:---set sensor_ranges.wall_mean=[0.05,0.7] --set sensor_ranges.threshold_on=[0.05,0.7] --set sensor_ranges.threshold_off=[0.05,0.7]}
-# shellcheck source=experiments/generalise/recipe.sh
-. "$(dirname "$0")/recipe.sh"
 mkdir -p "$OUT"
 # shellcheck disable=SC2086
 [ -f "$OUT/train.npz" ] || {

@@ -35,7 +35,10 @@ _SHIPPED_CURVE = CurveImpactEstimator.estimate
 
 
 def _anchored(self: wls.DragImpactEstimator) -> wls.ImpactEstimate:
-    """The shipped estimate, its x read from the line refitted with the launcher's point."""
+    """The shipped estimate, its x read from the line refitted with the launcher's point.
+
+    Refitted here rather than by adding a row: the drag estimator's refit takes its impact
+    time from its rows' t + ttc, which the point would move."""
     estimate = _SHIPPED(self)
     std = ANCHOR["std_m"]
     if std is None:

@@ -12,6 +12,7 @@ apart. Both run on one host, so the receiver's clock minus the stamp is the one-
 
 from __future__ import annotations
 
+import argparse
 import json
 import struct
 import sys
@@ -76,10 +77,19 @@ def send(endpoint: str, links: str, count: int, period_s: float) -> int:
 
 
 def main(argv: list[str]) -> int:
-    role, endpoint, links, count = argv[0], argv[1], argv[2], int(argv[3])
-    if role == "receive":
-        return receive(endpoint, links, count)
-    return send(endpoint, links, count, float(argv[4]))
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    roles = parser.add_subparsers(dest="role", required=True)
+    for role in ("receive", "send"):
+        side = roles.add_parser(role)
+        side.add_argument("endpoint", help="the host's router, e.g. tcp/127.0.0.1:7447")
+        side.add_argument("links", choices=("peer", "router", "auto"))
+        side.add_argument("count", type=int)
+        if role == "send":
+            side.add_argument("period_s", type=float)
+    args = parser.parse_args(argv)
+    if args.role == "receive":
+        return receive(args.endpoint, args.links, args.count)
+    return send(args.endpoint, args.links, args.count, args.period_s)
 
 
 if __name__ == "__main__":

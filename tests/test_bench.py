@@ -76,6 +76,15 @@ def test_a_bench_fails_when_its_precondition_does_not_hold() -> None:
     assert "FAIL: infer answered 0 of 5000 BEHIs" in result.stderr
 
 
+def test_the_hop_helper_refuses_missing_arguments_with_its_usage() -> None:
+    """bench/zenoh_hop.py is run by bench/common.py; by hand without its arguments it says
+    which are missing instead of raising."""
+    result = _run("zenoh_hop.py", ["send", "tcp/127.0.0.1:7447"])
+    assert result.returncode == 2
+    assert "required: links, count, period_s" in result.stderr
+    assert "Traceback" not in result.stderr
+
+
 @pytest.mark.slow
 def test_the_pipeline_bench_runs_the_services_in_one_process() -> None:
     result = _run("bench_pipeline.py", ["--quick", "--one-process"])

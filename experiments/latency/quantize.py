@@ -11,7 +11,7 @@ raw bits and the coordinate channels, nor the head).
 
 from __future__ import annotations
 
-import sys
+import argparse
 import time
 from pathlib import Path
 
@@ -52,7 +52,12 @@ def _latency_ms(path: Path, inputs: np.ndarray, elapsed: np.ndarray) -> tuple[fl
 
 
 def main() -> None:
-    source, calibration, out = Path(sys.argv[1]), sys.argv[2], Path(sys.argv[3])
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("model", type=Path, help="an exported model (.onnx)")
+    parser.add_argument("calibration", type=Path, help="a sample set (.npz) of its inputs")
+    parser.add_argument("out", type=Path, help="the folder the int8 models go to")
+    args = parser.parse_args()
+    source, calibration, out = args.model, args.calibration, args.out
     out.mkdir(parents=True, exist_ok=True)
     samples = load_sampleset(calibration)
     rows = np.random.default_rng(0).choice(len(samples.inputs), 256, replace=False)

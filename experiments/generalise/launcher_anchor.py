@@ -19,7 +19,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from evcatcher.evaluate import predict_all, run_policy
+from evcatcher.evaluate import evaluate, predict_all
 from services.actuate.records import PositionRecords
 from services.estimate import wls
 from services.estimate.curve import CurveImpactEstimator
@@ -95,11 +95,9 @@ def main() -> int:
                     update={"mode": mode, "motion_model": args.motion_model}
                 )
                 config = base.model_copy(update={"estimate": settings})
-                outcomes = run_policy(config, samples, predictions, rail_move_s=move_s)
-                x = np.array([o.x_impact_m for o in outcomes])
-                error = np.abs(x - samples.impact_x_m) * 1e3
+                impact = evaluate(config, samples, predictions, rail_move_s=move_s).impact_mm
                 name = "as shipped" if std is None else f"anchor {std * 1e3:g} mm"
-                cells.append(f"{name} {np.nanmean(error):.1f} mm ({np.isfinite(error).sum()})")
+                cells.append(f"{name} {impact.mean():.1f} mm ({impact.size})")
             print(f"{path.name} {mode}: " + ", ".join(cells), flush=True)
     return 0
 

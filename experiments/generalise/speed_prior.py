@@ -21,7 +21,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from evcatcher.evaluate import Predictions, predict_all, run_policy
+from evcatcher.evaluate import DEADLINE_S, Predictions, evaluate, predict_all
 from services.actuate.records import PositionRecords
 from services.estimate.policy import rail_move_time
 from services.estimate.wls import DragWarp
@@ -52,24 +52,23 @@ def main() -> int:
         path, low, high = spec.rsplit(":", 2)
         samples = load_sampleset(Path(path)).flights()
         predictions = predict_all(predictor, samples)
-        window = (samples.elapsed_s >= 0.10) & (samples.elapsed_s < 0.16)
+        window = (samples.t_s >= 0.100) & (samples.t_s <= DEADLINE_S)
         bias_s = float(np.mean((predictions.ttc_s - samples.ttc_s)[window]))
         variants = {
             "as is": predictions,
             "bias removed": dataclasses.replace(predictions, ttc_s=predictions.ttc_s - bias_s),
         }
-        impact_s = samples.elapsed_s + predictions.ttc_s
+        impact_s = samples.t_s + predictions.ttc_s
         for margin in args.margins:
             earliest = flight_time_s(warp, float(high)) / (1 + margin)
             latest = flight_time_s(warp, float(low)) * (1 + margin)
-            clipped = np.clip(impact_s, earliest, latest) - samples.elapsed_s
+            clipped = np.clip(impact_s, earliest, latest) - samples.t_s
             variants[f"clipped, margin {margin:g}"] = dataclasses.replace(
                 predictions, ttc_s=clipped
             )
-        true_impact_s = samples.elapsed_s + samples.ttc_s
         print(
             f"{Path(path).name}: TTC bias at 100-160 ms {bias_s * 1e3:+.1f} ms; true impact"
-            f" times {true_impact_s.min():.3f}-{true_impact_s.max():.3f} s, {low}-{high} m/s"
+            f" times {samples.impact_t_s.min():.3f}-{samples.impact_t_s.max():.3f} s, {low}-{high} m/s"
             f" gives {flight_time_s(warp, float(high)):.3f}-{flight_time_s(warp, float(low)):.3f}"
         )
         for name, variant in variants.items():
@@ -81,11 +80,9 @@ def _errors(base, samples: SampleSet, predictions: Predictions, move_s) -> str: 
     cells = []
     for mode in TRIGGER_MODES:
         settings = base.estimate.model_copy(update={"mode": mode, "motion_model": "drag"})
-        outcomes = run_policy(
-            base.model_copy(update={"estimate": settings}), samples, predictions, rail_move_s=move_s
-        )
-        error = np.abs(np.array([o.x_impact_m for o in outcomes]) - samples.impact_x_m) * 1e3
-        cells.append(f"{mode} {np.nanmean(error):.1f} mm ({np.isfinite(error).sum()})")
+        config = base.model_copy(update={"estimate": settings})
+        impact = evaluate(config, samples, predictions, rail_move_s=move_s).impact_mm
+        cells.append(f"{mode} {impact.mean():.1f} mm ({impact.size})")
     return ", ".join(cells)
 
 

@@ -4,7 +4,7 @@
 # k), trained as timesurface.sh's two-channel model `two` (the same 1,600 + 800 drawn-sensor
 # shots, recipe, seed and epochs), and judged as it (`judge`: the nominal test set beside the
 # independent emulator's shots, the drawn-sensor validation shots and the 20 sensor range
-# ends). Needs experiments/generalise/timesurface.sh's `two` folder. About 70 min of training
+# ends). Needs experiments/generalise/timesurface.sh's `two` folder. About 65 min of training
 # on 2 cores (light: 10).
 #   [TSURF=runs/tsurf] bash experiments/generalise/capacity.sh OUT
 set -euo pipefail

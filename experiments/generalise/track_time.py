@@ -1,0 +1,221 @@
+"""Whether the impact time read from the ball's image track, not from the network's TTC,
+makes the impact estimate better and holds across sensors: per shot and input, the physical
+flight that `dataset autolabel` fits (services/sensor/dataset/autolabel.py: blobs, their
+track, gravity + drag + Magnus from the launcher at the trigger's launch time, through the
+camera's calibration), fitted to the shot's events up to that input only (causal; autolabel's
+checks, which judge a whole flight, left out); then each shot through `eval`'s replay (drag
+clock) with the impact time as shipped (the network's TTC), the track's, or the two fused by
+their stds, and the labels' x beside them. Prints the track's TTC bias at 100-160 ms after
+the trigger (eval's window) beside the network's, and per trigger mode the mean impact error
+and impact time error (committed shots).
+
+    .venv/bin/python experiments/generalise/track_time.py [--model models/behi.pt] \
+        [--gate none|past|std] [--radius-sigma 0.15] runs/model/test:runs/model/test.npz ...   (DATASET:SAMPLES.npz)
+
+--gate: which fits the replay may use: all (none), those whose impact is not already past
+(past, the default), those also within autolabel's poor-fit limit of 30 ms (3 sigma) (std).
+
+The fits are slow (a few hundred ms per input on these cores, 10-20 min per 60-shot set) and
+are kept beside the sample set as SAMPLES.track.npy, which a rerun reads.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+import evcatcher.evaluate as replay
+from evcatcher.evaluate import Predictions, evaluate, predict_all
+from evcatcher.generalise import BIAS_SPAN_S, ttc_bias_ms
+from services.actuate.records import PositionRecords
+from services.estimate import wls
+from services.estimate.policy import rail_move_time
+from services.infer.runtime import load_predictor
+from services.sensor.dataset import autolabel
+from services.sensor.dataset.flightfit import FitResult
+from services.sensor.dataset.format import open_dataset
+from services.sensor.dataset.track import Blobs
+from services.sensor.sim.camera import Camera
+from shared.config import TRIGGER_MODES, load_config
+from shared.sampleset import SampleSet, load_sampleset
+
+# Inputs this early after the trigger (s) have too little track to fit.
+FIRST_S = 0.06
+# Columns of the table: shot, t_s, impact time (s after the trigger), its std (s).
+_SHOT, _T, _IMPACT, _STD = range(4)
+
+_SHIPPED = wls.DragImpactEstimator.estimate
+_REPLAY = replay.replay_shot
+STATE: dict[str, Any] = {"use": "network", "gate": "past", "shot": -1, "shots": None, "table": {}}
+
+
+def fit_table(dataset_path: Path, samples: SampleSet) -> np.ndarray:
+    """(R, 4) per input from FIRST_S on: the flight fitted to the events before it."""
+    dataset = open_dataset(dataset_path)
+    camera = Camera.from_dict(dataset.camera)
+    rig = dataset.rig
+    latency_s = rig.launcher.trigger_latency_s
+    # A cut flight is not a whole one: the checks that judge a whole flight do not apply.
+    autolabel._checked = _unchecked
+    autolabel._check_verdict = lambda *_, **__: None
+    rows = []
+    for shot in range(len(dataset)):
+        record = dataset.shot(shot)
+        for i in np.flatnonzero((samples.shot == shot) & (samples.t_s >= FIRST_S)):
+            cut_us = int(record.trigger_us + samples.t_s[i] * 1e6)
+            events = record.events[record.events["t_us"] < cut_us]
+            try:
+                fit = autolabel.label_shot(
+                    dataclasses.replace(record, events=events), rig=rig, camera=camera
+                ).fit
+                impact_s = fit.impact_t_s - latency_s  # launch -> trigger time origin
+                std_s = autolabel.SIGMA_SCALE * float(fit.impact_sigma[2])
+            except autolabel.AutolabelError:
+                impact_s = std_s = np.nan
+            rows.append((shot, samples.t_s[i], impact_s, std_s))
+        print(f"  shot {shot + 1}/{len(dataset)} fitted", file=sys.stderr, flush=True)
+    return np.array(rows, dtype=np.float64).reshape(-1, 4)
+
+
+def _unchecked(
+    fit: FitResult, blobs: Blobs, inliers: np.ndarray, *, camera: Camera, t_launch_us: int
+) -> autolabel.ShotLabel:
+    """autolabel's label of a fit, without its checks."""
+    times = blobs.t_s[inliers]
+    return autolabel.ShotLabel(
+        fit=fit,
+        t_launch_us=t_launch_us,
+        windows=int(inliers.size),
+        coverage=1.0,
+        first_t_s=float(times.min()),
+        last_t_s=float(times.max()),
+    )
+
+
+def _replay_shot(policy, t_s, predictions, rows):  # type: ignore[no-untyped-def]
+    STATE["shot"] = int(STATE["shots"][rows[0]]) if len(rows) else -1
+    return _REPLAY(policy, t_s, predictions, rows)
+
+
+def _track_row(shot: int, t_s: float) -> np.ndarray | None:
+    """The latest fit of `shot` at or before t_s; None if none or it failed, and by the gate:
+    "past" if its impact is already past, "std" also if its impact time's std (3 sigma) is
+    beyond autolabel's poor-fit limit."""
+    table = STATE["table"].get(shot)
+    if table is None:
+        return None
+    at = int(np.searchsorted(table[:, _T], t_s + 1e-9)) - 1
+    if at < 0 or not np.isfinite(table[at, _IMPACT]):
+        return None
+    if STATE["gate"] != "none" and table[at, _IMPACT] <= t_s:
+        return None
+    if STATE["gate"] == "std" and table[at, _STD] > autolabel.MAX_IMPACT_SIGMA_S:
+        return None
+    row: np.ndarray = table[at]
+    return row
+
+
+def _estimate(self: wls.DragImpactEstimator) -> wls.ImpactEstimate:
+    """The shipped estimate, its line refitted at the track's (or the fused) impact time."""
+    estimate = _SHIPPED(self)
+    row = None if STATE["use"] == "network" else _track_row(STATE["shot"], self._rows[-1][0])
+    if row is None:
+        return estimate
+    impact_s, std_s = float(row[_IMPACT]), max(float(row[_STD]), 1e-4)
+    if STATE["use"] == "fused":
+        own = max(estimate.t_std_s, 1e-4)
+        impact_s = (impact_s / std_s**2 + estimate.t_impact_s / own**2) / (
+            1 / std_s**2 + 1 / own**2
+        )
+    refit = self._refit
+    refit.reset()
+    for t, x, sigma, _, sigma_ttc in self._rows:
+        warped = self._warp.at(t, impact_s)
+        refit.add(warped, x, sigma, impact_s - warped, sigma_ttc)
+    return refit.estimate()
+
+
+def _track_bias_ms(samples: SampleSet, table: np.ndarray) -> tuple[float, int, int]:
+    """The track's TTC bias over eval's window, and how many of its inputs had a fit."""
+    lo, hi = BIAS_SPAN_S
+    window = (table[:, _T] >= lo) & (table[:, _T] <= hi)
+    ok = window & np.isfinite(table[:, _IMPACT])
+    shots = table[ok, _SHOT].astype(int)
+    error_s = table[ok, _IMPACT] - samples.impact_t_s[shots]
+    return float(np.mean(error_s) * 1e3) if ok.any() else np.nan, int(ok.sum()), int(window.sum())
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", type=Path, default=Path("models/behi.pt"))
+    parser.add_argument("--gate", choices=("none", "past", "std"), default="past")
+    parser.add_argument(
+        "--radius-sigma",
+        type=float,
+        default=autolabel.RADIUS_REL_SIGMA,
+        help="the fit's relative sigma of the blob radius, its depth cue (0: not used)",
+    )
+    parser.add_argument("sets", nargs="+", help="DATASET:SAMPLES.npz")
+    args = parser.parse_args()
+    STATE["gate"] = args.gate
+    suffix = "" if args.radius_sigma == autolabel.RADIUS_REL_SIGMA else f"-r{args.radius_sigma:g}"
+    autolabel.RADIUS_REL_SIGMA = args.radius_sigma
+    base = load_config()
+    move_s = rail_move_time(PositionRecords(base.rail).table())
+    predictor = load_predictor(args.model, "torch", 2)
+    wls.DragImpactEstimator.estimate = _estimate  # type: ignore[method-assign]
+    replay.replay_shot = _replay_shot
+    for spec in args.sets:
+        dataset_path, samples_path = (Path(p) for p in spec.split(":", 1))
+        samples = load_sampleset(samples_path).flights()
+        cache = samples_path.with_suffix(f".track{suffix}.npy")
+        if cache.exists():
+            table = np.load(cache)
+        else:
+            table = fit_table(dataset_path, samples)
+            np.save(cache, table)
+        STATE["table"] = {int(s): table[table[:, _SHOT] == s] for s in np.unique(table[:, _SHOT])}
+        STATE["shots"] = samples.shot
+        predictions = predict_all(predictor, samples)
+        bias, fitted, inputs = _track_bias_ms(samples, table)
+        print(
+            f"{samples_path.name}: TTC bias at 100-160 ms: network {ttc_bias_ms(samples, predictions):+.1f} ms,"
+            f" track {bias:+.1f} ms ({fitted} of {inputs} inputs fitted)",
+            flush=True,
+        )
+        true_x = dataclasses.replace(predictions, x_m=samples.x_m.astype(np.float64))
+        for mode in TRIGGER_MODES:
+            cells = [
+                f"{name} {_mean_mm(base, mode, samples, p, move_s=move_s, use=use)}"
+                for name, p, use in (
+                    ("network T", predictions, "network"),
+                    ("track T", predictions, "track"),
+                    ("fused", predictions, "fused"),
+                    ("labels' x + network T", true_x, "network"),
+                    ("labels' x + fused", true_x, "fused"),
+                )
+            ]
+            print(f"  {mode}: " + ", ".join(cells), flush=True)
+    return 0
+
+
+def _mean_mm(  # type: ignore[no-untyped-def]
+    base, mode: str, samples: SampleSet, predictions: Predictions, *, move_s, use: str
+) -> str:
+    STATE["use"] = use
+    settings = base.estimate.model_copy(update={"mode": mode, "motion_model": "drag"})
+    config = base.model_copy(update={"estimate": settings})
+    metrics = evaluate(config, samples, predictions, rail_move_s=move_s)
+    impact, time_ms = metrics.impact_mm, metrics.collision_ms.mean()
+    return f"{impact.mean():.1f} mm, {time_ms:.1f} ms ({impact.size})"
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -44,6 +44,7 @@ from services.sensor.dataset.format import open_dataset
 from services.sensor.dataset.track import Blobs
 from services.sensor.sim.camera import Camera
 from shared.config import TRIGGER_MODES, load_config
+from shared.errors import EvcatcherError
 from shared.sampleset import SampleSet, load_sampleset
 
 # Inputs this early after the trigger (s) have too little track to fit.
@@ -152,6 +153,14 @@ def _track_bias_ms(samples: SampleSet, table: np.ndarray) -> tuple[float, int, i
     return float(np.mean(error_s) * 1e3) if ok.any() else np.nan, int(ok.sum()), int(window.sum())
 
 
+def _dataset_and_samples(text: str) -> tuple[Path, Path]:
+    """DATASET:SAMPLES.npz as two paths; a usage error if either is missing."""
+    dataset, colon, samples = text.partition(":")
+    if not colon or not dataset or not samples:
+        raise argparse.ArgumentTypeError(f"expected DATASET:SAMPLES.npz, got {text!r}")
+    return Path(dataset), Path(samples)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, default=Path("models/behi.pt"))
@@ -162,7 +171,7 @@ def main() -> int:
         default=autolabel.RADIUS_REL_SIGMA,
         help="the fit's relative sigma of the blob radius, its depth cue (0: not used)",
     )
-    parser.add_argument("sets", nargs="+", help="DATASET:SAMPLES.npz")
+    parser.add_argument("sets", nargs="+", type=_dataset_and_samples, help="DATASET:SAMPLES.npz")
     args = parser.parse_args()
     STATE["gate"] = args.gate
     suffix = "" if args.radius_sigma == autolabel.RADIUS_REL_SIGMA else f"-r{args.radius_sigma:g}"
@@ -172,15 +181,14 @@ def main() -> int:
     predictor = load_predictor(args.model, "torch", 2)
     wls.DragImpactEstimator.estimate = _estimate  # type: ignore[method-assign]
     replay.replay_shot = _replay_shot
-    for spec in args.sets:
-        dataset_path, samples_path = (Path(p) for p in spec.split(":", 1))
-        samples = load_sampleset(samples_path).flights()
+    for dataset_path, samples_path in args.sets:
         cache = samples_path.with_suffix(f".track{suffix}.npy")
-        if cache.exists():
-            table = np.load(cache)
-        else:
-            table = fit_table(dataset_path, samples)
-            np.save(cache, table)
+        try:
+            samples = load_sampleset(samples_path).flights()
+            table = np.load(cache) if cache.exists() else fit_table(dataset_path, samples)
+        except EvcatcherError as error:
+            parser.error(str(error))
+        np.save(cache, table)
         STATE["table"] = {int(s): table[table[:, _SHOT] == s] for s in np.unique(table[:, _SHOT])}
         STATE["shots"] = samples.shot
         predictions = predict_all(predictor, samples)

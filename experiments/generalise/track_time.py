@@ -185,10 +185,11 @@ def main() -> int:
         cache = samples_path.with_suffix(f".track{suffix}.npy")
         try:
             samples = load_sampleset(samples_path).flights()
-            table = np.load(cache) if cache.exists() else fit_table(dataset_path, samples)
+            if not cache.exists():
+                np.save(cache, fit_table(dataset_path, samples))
         except EvcatcherError as error:
             parser.error(str(error))
-        np.save(cache, table)
+        table = np.load(cache)
         STATE["table"] = {int(s): table[table[:, _SHOT] == s] for s in np.unique(table[:, _SHOT])}
         STATE["shots"] = samples.shot
         predictions = predict_all(predictor, samples)

@@ -11,6 +11,7 @@ and impact time error (committed shots).
 
     .venv/bin/python experiments/generalise/track_time.py [--model models/behi.pt] \
         [--gate none|past|std] [--radius-sigma 0.15] runs/model/test:runs/model/test.npz ...   (DATASET:SAMPLES.npz)
+    ... --physics-only 200 runs/emulate/emu40:runs/emulate/emu40.npz   (the physics alone)
 
 --gate: which fits the replay may use: all (none), those whose impact is not already past
 (past, the default), those also within autolabel's poor-fit limit of 30 ms (3 sigma) (std).
@@ -39,7 +40,7 @@ from services.estimate import wls
 from services.estimate.policy import rail_move_time
 from services.infer.runtime import load_predictor
 from services.sensor.dataset import autolabel
-from services.sensor.dataset.flightfit import FitResult
+from services.sensor.dataset.flightfit import FitResult, FlightModel, Observations, fit_flight
 from services.sensor.dataset.format import open_dataset
 from services.sensor.dataset.track import Blobs
 from services.sensor.sim.camera import Camera
@@ -153,6 +154,48 @@ def _track_bias_ms(samples: SampleSet, table: np.ndarray) -> tuple[float, int, i
     return float(np.mean(error_s) * 1e3) if ok.any() else np.nan, int(ok.sum()), int(window.sum())
 
 
+def physics_only(dataset_path: Path, lead_s: float) -> str:
+    """The flight model fitted to each shot's labelled positions (mocap or simulated truth)
+    projected through the calibration, perfect centres and radii, up to lead_s before its
+    impact: the impact time error (median, mean, bias) that the fit's physics alone leaves."""
+    dataset = open_dataset(dataset_path)
+    camera = Camera.from_dict(dataset.camera)
+    rig = dataset.rig
+    p0 = np.asarray(rig.launcher.position_m, dtype=np.float64)
+    launch_sigma_ms = 1e3 * rig.launcher.trigger_jitter_s + 0.5
+    errors_ms = []
+    for shot in range(len(dataset)):
+        record = dataset.shot(shot)
+        launch_us = record.trigger_us - round(rig.launcher.trigger_latency_s * 1e6)
+        keep = record.mocap_valid & (record.mocap_t_us > launch_us)
+        keep &= record.mocap_t_us < record.impact_t_us - lead_s * 1e6
+        t_s = ((record.mocap_t_us[keep] - launch_us) * 1e-6).astype(np.float64)
+        uv, depth = camera.project(record.mocap_pos_m[keep])
+        seen = (depth > 0.05) & camera.in_image(np.nan_to_num(uv, nan=-1e6), margin_px=0.0)
+        obs = Observations(
+            t_s=t_s[seen],
+            uv_px=uv[seen],
+            radius_px=camera.focal_px * rig.ball.radius_m / depth[seen],
+            sigma_px=np.full(int(seen.sum()), autolabel.SIGMA_FLOOR_PX),
+        )
+        early = min(5, obs.t_s.size - 1)
+        velocity = (record.mocap_pos_m[keep][seen][early] - p0) / max(obs.t_s[early], 1e-3)
+        model = FlightModel(rig.ball, p0, duration_s=float(obs.t_s.max()) + 1.0)
+        start = autolabel._initial(velocity, np.array([0.0, 0.0, -rig.ball.gravity_mps2]), rig)
+        fit_args = {"launch_sigma_ms": launch_sigma_ms}
+        params = autolabel._best_start(model, camera, obs, start, **fit_args)
+        fit = fit_flight(
+            model, camera, obs, params, radius_rel_sigma=autolabel.RADIUS_REL_SIGMA, **fit_args
+        )
+        errors_ms.append((launch_us + fit.impact_t_s * 1e6 - record.impact_t_us) * 1e-3)
+    e = np.array(errors_ms)
+    return (
+        f"{dataset_path}: the flight model on perfect centres up to {lead_s * 1e3:.0f} ms before"
+        f" impact: impact time off by {np.median(np.abs(e)):.1f} ms median,"
+        f" {np.mean(np.abs(e)):.1f} mean, {np.mean(e):+.1f} bias ({e.size} shots)"
+    )
+
+
 def _dataset_and_samples(text: str) -> tuple[Path, Path]:
     """DATASET:SAMPLES.npz as two paths; a usage error if either is missing."""
     dataset, colon, samples = text.partition(":")
@@ -171,8 +214,18 @@ def main() -> int:
         default=autolabel.RADIUS_REL_SIGMA,
         help="the fit's relative sigma of the blob radius, its depth cue (0: not used)",
     )
+    parser.add_argument(
+        "--physics-only",
+        type=float,
+        metavar="LEAD_MS",
+        help="only fit each DATASET's labelled positions, perfect centres, up to LEAD_MS before impact",
+    )
     parser.add_argument("sets", nargs="+", type=_dataset_and_samples, help="DATASET:SAMPLES.npz")
     args = parser.parse_args()
+    if args.physics_only is not None:
+        for dataset_path, _ in args.sets:
+            print(physics_only(dataset_path, args.physics_only * 1e-3), flush=True)
+        return 0
     STATE["gate"] = args.gate
     suffix = "" if args.radius_sigma == autolabel.RADIUS_REL_SIGMA else f"-r{args.radius_sigma:g}"
     autolabel.RADIUS_REL_SIGMA = args.radius_sigma

@@ -12,6 +12,7 @@ and impact time error (committed shots).
     .venv/bin/python experiments/generalise/track_time.py [--model models/behi.pt] \
         [--gate none|past|std] [--radius-sigma 0.15] runs/model/test:runs/model/test.npz ...   (DATASET:SAMPLES.npz)
     ... --physics-only 200 runs/emulate/emu40:runs/emulate/emu40.npz   (the physics alone)
+    ... [--first-per-pixel] --blob-count runs/emulate/emu40:runs/emulate/emu40.npz   (blobs)
 
 --gate: which fits the replay may use: all (none), those whose impact is not already past
 (past, the default), those also within autolabel's poor-fit limit of 30 ms (3 sigma) (std).
@@ -42,7 +43,7 @@ from services.infer.runtime import load_predictor
 from services.sensor.dataset import autolabel
 from services.sensor.dataset.flightfit import FitResult, FlightModel, Observations, fit_flight
 from services.sensor.dataset.format import open_dataset
-from services.sensor.dataset.track import Blobs
+from services.sensor.dataset.track import Blobs, detect_blobs
 from services.sensor.sim.camera import Camera
 from shared.config import TRIGGER_MODES, load_config
 from shared.errors import EvcatcherError
@@ -55,7 +56,14 @@ _SHOT, _T, _IMPACT, _STD = range(4)
 
 _SHIPPED = wls.DragImpactEstimator.estimate
 _REPLAY = replay.replay_shot
-STATE: dict[str, Any] = {"use": "network", "gate": "past", "shot": -1, "shots": None, "table": {}}
+STATE: dict[str, Any] = {
+    "use": "network",
+    "gate": "past",
+    "first_per_pixel": False,
+    "shot": -1,
+    "shots": None,
+    "table": {},
+}
 
 
 def fit_table(dataset_path: Path, samples: SampleSet) -> np.ndarray:
@@ -73,6 +81,9 @@ def fit_table(dataset_path: Path, samples: SampleSet) -> np.ndarray:
         for i in np.flatnonzero((samples.shot == shot) & (samples.t_s >= FIRST_S)):
             cut_us = int(record.trigger_us + samples.t_s[i] * 1e6)
             events = record.events[record.events["t_us"] < cut_us]
+            if STATE["first_per_pixel"]:
+                launch_us = record.trigger_us - round(latency_s * 1e6)
+                events = _first_per_pixel(events, launch_us, camera.width_px)
             try:
                 fit = autolabel.label_shot(
                     dataclasses.replace(record, events=events), rig=rig, camera=camera
@@ -84,6 +95,15 @@ def fit_table(dataset_path: Path, samples: SampleSet) -> np.ndarray:
             rows.append((shot, samples.t_s[i], impact_s, std_s))
         print(f"  shot {shot + 1}/{len(dataset)} fitted", file=sys.stderr, flush=True)
     return np.array(rows, dtype=np.float64).reshape(-1, 4)
+
+
+def _first_per_pixel(events: np.ndarray, t0_us: int, width_px: int) -> np.ndarray:
+    """Each pixel's first event per track window: a burst of events counts as one."""
+    window = (events["t_us"].astype(np.int64) - t0_us) // autolabel.WINDOW_US
+    pixel = events["y"].astype(np.int64) * width_px + events["x"].astype(np.int64)
+    _, first = np.unique(np.stack([window, pixel]), axis=1, return_index=True)
+    out: np.ndarray = events[np.sort(first)]
+    return out
 
 
 def _unchecked(
@@ -196,6 +216,48 @@ def physics_only(dataset_path: Path, lead_s: float) -> str:
     )
 
 
+def blob_count(dataset_path: Path, *, shots: int = 10) -> str:
+    """Blobs per 2 ms window while the ball is in view (its labelled position projected), and
+    how often one lies within its radius + 3 px of it, over the first `shots` shots."""
+    dataset = open_dataset(dataset_path)
+    camera = Camera.from_dict(dataset.camera)
+    rig = dataset.rig
+    windows = found = blobs = 0
+    for shot in range(min(shots, len(dataset))):
+        record = dataset.shot(shot)
+        launch_us = record.trigger_us - round(rig.launcher.trigger_latency_s * 1e6)
+        events = record.events
+        if STATE["first_per_pixel"]:
+            events = _first_per_pixel(events, launch_us, camera.width_px)
+        seen = detect_blobs(
+            events,
+            width_px=camera.width_px,
+            height_px=camera.height_px,
+            t0_us=launch_us,
+            t1_us=record.impact_t_us,
+            window_us=autolabel.WINDOW_US,
+            min_events=autolabel.MIN_BLOB_EVENTS,
+        )
+        valid = record.mocap_valid
+        mocap_s = (record.mocap_t_us[valid] - launch_us) * 1e-6
+        centre_s = (np.arange(seen.windows) + 0.5) * seen.window_s
+        pos = np.stack(
+            [np.interp(centre_s, mocap_s, record.mocap_pos_m[valid][:, a]) for a in range(3)], 1
+        )
+        uv, depth = camera.project(pos)
+        inside = (depth > 0.05) & camera.in_image(np.nan_to_num(uv, nan=-1e6), margin_px=5.0)
+        for w in np.flatnonzero(inside):
+            here = seen.window == w
+            windows += 1
+            blobs += int(here.sum())
+            reach = 3.0 + camera.focal_px * rig.ball.radius_m / depth[w]
+            found += bool(here.any() and np.hypot(*(seen.uv_px[here] - uv[w]).T).min() < reach)
+    return (
+        f"{dataset_path}: {blobs / max(windows, 1):.1f} blobs per 2 ms window with the ball in view,"
+        f" the ball among them in {100 * found / max(windows, 1):.0f} % ({windows} windows)"
+    )
+
+
 def _dataset_and_samples(text: str) -> tuple[Path, Path]:
     """DATASET:SAMPLES.npz as two paths; a usage error if either is missing."""
     dataset, colon, samples = text.partition(":")
@@ -215,6 +277,16 @@ def main() -> int:
         help="the fit's relative sigma of the blob radius, its depth cue (0: not used)",
     )
     parser.add_argument(
+        "--first-per-pixel",
+        action="store_true",
+        help="the track sees each pixel's first event per 2 ms window only (bursts as one)",
+    )
+    parser.add_argument(
+        "--blob-count",
+        action="store_true",
+        help="only count the blob detector's blobs per window on each DATASET's first 10 shots",
+    )
+    parser.add_argument(
         "--physics-only",
         type=float,
         metavar="LEAD_MS",
@@ -222,12 +294,18 @@ def main() -> int:
     )
     parser.add_argument("sets", nargs="+", type=_dataset_and_samples, help="DATASET:SAMPLES.npz")
     args = parser.parse_args()
+    STATE["first_per_pixel"] = args.first_per_pixel
+    if args.blob_count:
+        for dataset_path, _ in args.sets:
+            print(blob_count(dataset_path), flush=True)
+        return 0
     if args.physics_only is not None:
         for dataset_path, _ in args.sets:
             print(physics_only(dataset_path, args.physics_only * 1e-3), flush=True)
         return 0
     STATE["gate"] = args.gate
     suffix = "" if args.radius_sigma == autolabel.RADIUS_REL_SIGMA else f"-r{args.radius_sigma:g}"
+    suffix += "-first" if args.first_per_pixel else ""
     autolabel.RADIUS_REL_SIGMA = args.radius_sigma
     base = load_config()
     move_s = rail_move_time(PositionRecords(base.rail).table())

@@ -78,12 +78,14 @@ def fit_table(dataset_path: Path, samples: SampleSet) -> np.ndarray:
     rows = []
     for shot in range(len(dataset)):
         record = dataset.shot(shot)
+        shot_events = record.events
+        if STATE["first_per_pixel"]:
+            # The first event per pixel and window of a prefix is the prefix of the whole's.
+            launch_us = record.trigger_us - round(latency_s * 1e6)
+            shot_events = _first_per_pixel(shot_events, launch_us, camera.width_px)
         for i in np.flatnonzero((samples.shot == shot) & (samples.t_s >= FIRST_S)):
             cut_us = int(record.trigger_us + samples.t_s[i] * 1e6)
-            events = record.events[record.events["t_us"] < cut_us]
-            if STATE["first_per_pixel"]:
-                launch_us = record.trigger_us - round(latency_s * 1e6)
-                events = _first_per_pixel(events, launch_us, camera.width_px)
+            events = shot_events[shot_events["t_us"] < cut_us]
             try:
                 fit = autolabel.label_shot(
                     dataclasses.replace(record, events=events), rig=rig, camera=camera

@@ -81,8 +81,9 @@ def fit_table(dataset_path: Path, samples: SampleSet) -> np.ndarray:
         shot_events = record.events
         if STATE["first_per_pixel"]:
             # The first event per pixel and window of a prefix is the prefix of the whole's.
-            launch_us = record.trigger_us - round(latency_s * 1e6)
-            shot_events = _first_per_pixel(shot_events, launch_us, camera.width_px)
+            shot_events = _first_per_pixel(
+                shot_events, autolabel.launch_us_of(record, rig), camera.width_px
+            )
         for i in np.flatnonzero((samples.shot == shot) & (samples.t_s >= FIRST_S)):
             cut_us = int(record.trigger_us + samples.t_s[i] * 1e6)
             events = shot_events[shot_events["t_us"] < cut_us]
@@ -184,11 +185,11 @@ def physics_only(dataset_path: Path, lead_s: float) -> str:
     camera = Camera.from_dict(dataset.camera)
     rig = dataset.rig
     p0 = np.asarray(rig.launcher.position_m, dtype=np.float64)
-    launch_sigma_ms = 1e3 * rig.launcher.trigger_jitter_s + 0.5
+    launch_sigma_ms = autolabel.launch_sigma_ms_of(rig)
     errors_ms = []
     for shot in range(len(dataset)):
         record = dataset.shot(shot)
-        launch_us = record.trigger_us - round(rig.launcher.trigger_latency_s * 1e6)
+        launch_us = autolabel.launch_us_of(record, rig)
         keep = record.mocap_valid & (record.mocap_t_us > launch_us)
         keep &= record.mocap_t_us < record.impact_t_us - lead_s * 1e6
         t_s = ((record.mocap_t_us[keep] - launch_us) * 1e-6).astype(np.float64)
@@ -204,10 +205,14 @@ def physics_only(dataset_path: Path, lead_s: float) -> str:
         velocity = (record.mocap_pos_m[keep][seen][early] - p0) / max(obs.t_s[early], 1e-3)
         model = FlightModel(rig.ball, p0, duration_s=float(obs.t_s.max()) + 1.0)
         start = autolabel._initial(velocity, np.array([0.0, 0.0, -rig.ball.gravity_mps2]), rig)
-        fit_args = {"launch_sigma_ms": launch_sigma_ms}
-        params = autolabel._best_start(model, camera, obs, start, **fit_args)
+        params = autolabel._best_start(model, camera, obs, start, launch_sigma_ms=launch_sigma_ms)
         fit = fit_flight(
-            model, camera, obs, params, radius_rel_sigma=autolabel.RADIUS_REL_SIGMA, **fit_args
+            model,
+            camera,
+            obs,
+            params,
+            launch_sigma_ms=launch_sigma_ms,
+            radius_rel_sigma=autolabel.RADIUS_REL_SIGMA,
         )
         errors_ms.append((launch_us + fit.impact_t_s * 1e6 - record.impact_t_us) * 1e-3)
     e = np.array(errors_ms)
@@ -227,7 +232,7 @@ def blob_count(dataset_path: Path, *, shots: int = 10) -> str:
     windows = found = blobs = 0
     for shot in range(min(shots, len(dataset))):
         record = dataset.shot(shot)
-        launch_us = record.trigger_us - round(rig.launcher.trigger_latency_s * 1e6)
+        launch_us = autolabel.launch_us_of(record, rig)
         events = record.events
         if STATE["first_per_pixel"]:
             events = _first_per_pixel(events, launch_us, camera.width_px)

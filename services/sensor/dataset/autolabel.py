@@ -171,10 +171,20 @@ def _initial(track_v: FloatArray, track_a: FloatArray, rig: RigConfig) -> FloatA
     return np.array([*track_v, spin_b, spin_s, 0.0])
 
 
+def launch_us_of(record: ShotRecord, rig: RigConfig) -> int:
+    """The launch's rig-clock time the fit starts from: the trigger less its latency."""
+    return int(record.trigger_us) - round(rig.launcher.trigger_latency_s * 1e6)
+
+
+def launch_sigma_ms_of(rig: RigConfig) -> float:
+    """The fit's prior on the launch time's offset from the trigger's (ms): the trigger's
+    jitter and half a millisecond."""
+    return 1e3 * rig.launcher.trigger_jitter_s + 0.5
+
+
 def label_shot(record: ShotRecord, *, rig: RigConfig, camera: Camera, seed: int = 0) -> ShotLabel:
     """Fit the flight of one shot from its events; AutolabelError with the reason if not."""
-    latency_us = round(rig.launcher.trigger_latency_s * 1e6)
-    t_launch_us = int(record.trigger_us) - latency_us
+    t_launch_us = launch_us_of(record, rig)
     p0 = np.asarray(rig.launcher.position_m, dtype=np.float64)
     end_us = int(record.events["t_us"][-1]) + 1 if record.events.size else t_launch_us + 1
     span_s = max((end_us - t_launch_us) * 1e-6, 0.01)
@@ -197,7 +207,7 @@ def label_shot(record: ShotRecord, *, rig: RigConfig, camera: Camera, seed: int 
             f"(need {MIN_WINDOWS}) among {len(blobs)} blobs"
         )
     model = FlightModel(rig.ball, p0, duration_s=span_s + 0.5)
-    launch_sigma_ms = 1e3 * rig.launcher.trigger_jitter_s + 0.5
+    launch_sigma_ms = launch_sigma_ms_of(rig)
     params = _best_start(
         model,
         camera,

@@ -92,6 +92,45 @@ def test_blob_centre_of_a_hand_made_ring() -> None:
     assert abs(blobs.t_s[0] - 0.0005) < 1e-9
 
 
+def test_a_pixels_burst_is_no_blob() -> None:
+    # Noise pixels that each fire a burst of 6 events in one window (a sensor that fires
+    # several events per change), each alone in its cell, beside the ring of the test above:
+    # only the ring is a blob, and its centre still counts every event.
+    rng = np.random.default_rng(0)
+    noise_x = np.array([40, 120, 300, 500])
+    noise_y = np.array([40, 400, 60, 300])
+    burst_x, burst_y = np.repeat(noise_x, 6), np.repeat(noise_y, 6)
+    burst_t = 1_000_000 + rng.integers(0, 1000, burst_x.size)
+    angles = np.linspace(0.0, 2 * np.pi, 200, endpoint=False)
+    ring_x = np.round(200 + 8 * np.cos(angles)).astype(np.int64)
+    ring_y = np.round(150 + 8 * np.sin(angles)).astype(np.int64)
+    # The ring's top fires three times per pixel: a count-weighted centre sits above the
+    # circle's, which all events still give.
+    top = ring_y < 150
+    ring_x = np.concatenate([ring_x, ring_x[top], ring_x[top]])
+    ring_y = np.concatenate([ring_y, ring_y[top], ring_y[top]])
+    events = sort_events(
+        make_events(
+            np.concatenate([burst_t, np.full(ring_x.size, 1_000_500)]),
+            np.concatenate([burst_x, ring_x]),
+            np.concatenate([burst_y, ring_y]),
+            np.ones(burst_x.size + ring_x.size, dtype=np.int64),
+        )
+    )
+    blobs = detect_blobs(
+        events,
+        width_px=640,
+        height_px=480,
+        t0_us=1_000_000,
+        t1_us=1_002_000,
+        window_us=1000,
+        min_events=5,
+    )
+    assert len(blobs) == 1
+    assert np.abs(blobs.uv_px[0] - [200.0, 150.0]).max() < 0.6
+    assert blobs.events[0] == ring_x.size
+
+
 def test_track_through_exact_rays() -> None:
     camera = Camera.from_settings(RIG.camera, rig_seed=0)
     p0 = np.array(RIG.launcher.position_m)

@@ -4,8 +4,10 @@ Offline and non-causal: the whole shot is known. Steps, all vectorised over even
 
 1. hot pixels: pixels that fire in many separate 20 ms bins of the recording (a ball passes
    a pixel in a few milliseconds) are dropped;
-2. blobs: events are counted per (window, 4 px cell); cells with at least two events, grown by
-   one cell, are labelled into connected parts per window (scipy.ndimage); each part's events
+2. blobs: the pixels that fired are counted per (window, 4 px cell), each pixel once per
+   window, so that a pixel firing a burst (noise on a sensor that fires several events per
+   change) counts as one; cells with at least two such pixels, grown by one cell, are
+   labelled into connected parts per window (scipy.ndimage); each part's events (all of them)
    give its centre (a circle fitted through them: the ball's events lie on its rim, and an
    overhead light that makes only the top of the rim fire pulls a centroid up, not the
    circle), its mean event time and its radius (half its horizontal extent);
@@ -36,7 +38,7 @@ CELL_PX = 4
 CENTRE_METHOD = "circle"
 _HOT_BIN_US = 20_000
 _HOT_MIN_BINS = 8
-_CELL_MIN_EVENTS = 2
+_CELL_MIN_PIXELS = 2
 _RANSAC_ITERATIONS = 150
 _RANSAC_SAMPLE = 4
 
@@ -112,10 +114,12 @@ def detect_blobs(
     gw, gh = -(-width_px // CELL_PX), -(-height_px // CELL_PX)
     win = t // window_us
     cell = (win * gh + y // CELL_PX) * gw + x // CELL_PX
-    counts = np.bincount(cell, minlength=windows * gh * gw).reshape(windows, gh, gw)
+    # Each (window, pixel) once: its first event's cell.
+    first = np.unique((win * height_px + y) * width_px + x, return_index=True)[1]
+    counts = np.bincount(cell[first], minlength=windows * gh * gw).reshape(windows, gh, gw)
     spatial = np.zeros((3, 3, 3), dtype=bool)
     spatial[1] = True
-    grown = ndimage.binary_dilation(counts >= _CELL_MIN_EVENTS, structure=spatial)
+    grown = ndimage.binary_dilation(counts >= _CELL_MIN_PIXELS, structure=spatial)
     labels, n = ndimage.label(grown, structure=spatial)
     lab = labels.reshape(-1)[cell]
     inside = lab > 0

@@ -5,14 +5,22 @@ track, gravity + drag + Magnus from the launcher at the trigger's launch time, t
 camera's calibration), fitted to the shot's events up to that input only (causal; autolabel's
 checks, which judge a whole flight, left out); then each shot through `eval`'s replay (drag
 clock) with the impact time as shipped (the network's TTC), the track's, or the two fused by
-their stds, and the labels' x beside them. Prints the track's TTC bias at 100-160 ms after
-the trigger (eval's window) beside the network's, and per trigger mode the mean impact error
-and impact time error (committed shots).
+their stds, and the labels' x beside them; then with the fused impact time and the impact x
+the fit's own ("track's x") or the fit's and the line's fused by their stds ("fused x").
+Prints the track's TTC bias at 100-160 ms after the trigger (eval's window) beside the
+network's, and per trigger mode the mean impact error and impact time error (committed
+shots).
 
     .venv/bin/python experiments/generalise/track_time.py [--model models/behi.pt] \
         [--gate none|past|std] [--radius-sigma 0.15] runs/model/test:runs/model/test.npz ...   (DATASET:SAMPLES.npz)
     ... --physics-only 200 runs/emulate/emu40:runs/emulate/emu40.npz   (the physics alone)
-    ... [--first-per-pixel] --blob-count runs/emulate/emu40:runs/emulate/emu40.npz   (blobs)
+    ... --blob-count runs/emulate/emu40:runs/emulate/emu40.npz   (blobs)
+
+--motion-model curve [--curve-accel-std A]: the replay on the sideways-curving flight
+(`estimate.motion_model = "curve"`), fitted at the same impact times.
+
+--warm: each input's fit started from the previous input's (one least squares, no multiple
+starts: what an online fit would cost), printing its cost; cached as SAMPLES.track-warm.npy.
 
 --gate: which fits the replay may use: all (none), those whose impact is not already past
 (past, the default), those also within autolabel's poor-fit limit of 30 ms (3 sigma) (std).
@@ -26,6 +34,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -38,12 +47,13 @@ from evcatcher.evaluate import Predictions, evaluate, predict_all
 from evcatcher.generalise import BIAS_SPAN_S, ttc_bias_ms
 from services.actuate.records import PositionRecords
 from services.estimate import wls
+from services.estimate.curve import CurveImpactEstimator
 from services.estimate.policy import rail_move_time
 from services.infer.runtime import load_predictor
 from services.sensor.dataset import autolabel
 from services.sensor.dataset.flightfit import FitResult, FlightModel, Observations, fit_flight
 from services.sensor.dataset.format import open_dataset
-from services.sensor.dataset.track import Blobs, detect_blobs
+from services.sensor.dataset.track import Blobs, best_per_window, detect_blobs, gate_px
 from services.sensor.sim.camera import Camera
 from shared.config import TRIGGER_MODES, load_config
 from shared.errors import EvcatcherError
@@ -51,15 +61,18 @@ from shared.sampleset import SampleSet, load_sampleset
 
 # Inputs this early after the trigger (s) have too little track to fit.
 FIRST_S = 0.06
-# Columns of the table: shot, t_s, impact time (s after the trigger), its std (s).
-_SHOT, _T, _IMPACT, _STD = range(4)
+# Columns of the table: shot, t_s, impact time (s after the trigger), its std (s), impact x
+# (m), its std (m); the stds autolabel's (the covariance's times SIGMA_SCALE).
+_SHOT, _T, _IMPACT, _STD, _X, _X_STD = range(6)
+_COLUMNS = 6
 
 _SHIPPED = wls.DragImpactEstimator.estimate
+_SHIPPED_CURVE = CurveImpactEstimator.estimate
 _REPLAY = replay.replay_shot
 STATE: dict[str, Any] = {
     "use": "network",
     "gate": "past",
-    "first_per_pixel": False,
+    "estimate": {"motion_model": "drag"},
     "shot": -1,
     "shots": None,
     "table": {},
@@ -67,7 +80,7 @@ STATE: dict[str, Any] = {
 
 
 def fit_table(dataset_path: Path, samples: SampleSet) -> np.ndarray:
-    """(R, 4) per input from FIRST_S on: the flight fitted to the events before it."""
+    """(R, 6) per input from FIRST_S on: the flight fitted to the events before it."""
     dataset = open_dataset(dataset_path)
     camera = Camera.from_dict(dataset.camera)
     rig = dataset.rig
@@ -79,11 +92,6 @@ def fit_table(dataset_path: Path, samples: SampleSet) -> np.ndarray:
     for shot in range(len(dataset)):
         record = dataset.shot(shot)
         shot_events = record.events
-        if STATE["first_per_pixel"]:
-            # The first event per pixel and window of a prefix is the prefix of the whole's.
-            shot_events = _first_per_pixel(
-                shot_events, autolabel.launch_us_of(record, rig), camera.width_px
-            )
         for i in np.flatnonzero((samples.shot == shot) & (samples.t_s >= FIRST_S)):
             cut_us = int(record.trigger_us + samples.t_s[i] * 1e6)
             events = shot_events[shot_events["t_us"] < cut_us]
@@ -93,20 +101,109 @@ def fit_table(dataset_path: Path, samples: SampleSet) -> np.ndarray:
                 ).fit
                 impact_s = fit.impact_t_s - latency_s  # launch -> trigger time origin
                 std_s = autolabel.SIGMA_SCALE * float(fit.impact_sigma[2])
+                x_m = float(fit.impact_m[0])
+                x_std_m = autolabel.SIGMA_SCALE * float(fit.impact_sigma[0])
             except autolabel.AutolabelError:
-                impact_s = std_s = np.nan
-            rows.append((shot, samples.t_s[i], impact_s, std_s))
+                impact_s = std_s = x_m = x_std_m = np.nan
+            rows.append((shot, samples.t_s[i], impact_s, std_s, x_m, x_std_m))
         print(f"  shot {shot + 1}/{len(dataset)} fitted", file=sys.stderr, flush=True)
-    return np.array(rows, dtype=np.float64).reshape(-1, 4)
+    return np.array(rows, dtype=np.float64).reshape(-1, _COLUMNS)
 
 
-def _first_per_pixel(events: np.ndarray, t0_us: int, width_px: int) -> np.ndarray:
-    """Each pixel's first event per track window: a burst of events counts as one."""
-    window = (events["t_us"].astype(np.int64) - t0_us) // autolabel.WINDOW_US
-    pixel = events["y"].astype(np.int64) * width_px + events["x"].astype(np.int64)
-    _, first = np.unique(np.stack([window, pixel]), axis=1, return_index=True)
-    out: np.ndarray = events[np.sort(first)]
-    return out
+def fit_table_warm(dataset_path: Path, samples: SampleSet) -> np.ndarray:
+    """fit_table's rows, each input's fit started from the previous input's (one least
+    squares on the blobs gated to the previous flight) once a first full fit is there; a fit
+    that loses the ball falls back to the full one. Prints the warm fits' cost."""
+    dataset = open_dataset(dataset_path)
+    camera = Camera.from_dict(dataset.camera)
+    rig = dataset.rig
+    latency_s = rig.launcher.trigger_latency_s
+    autolabel._checked = _unchecked
+    autolabel._check_verdict = lambda *_, **__: None
+    p0 = np.asarray(rig.launcher.position_m, dtype=np.float64)
+    rows, costs_s = [], []
+    for shot in range(len(dataset)):
+        record = dataset.shot(shot)
+        t_launch_us = autolabel.launch_us_of(record, rig)
+        params = None
+        for i in np.flatnonzero((samples.shot == shot) & (samples.t_s >= FIRST_S)):
+            cut_us = int(record.trigger_us + samples.t_s[i] * 1e6)
+            events = record.events[record.events["t_us"] < cut_us]
+            fit = None
+            if params is not None:
+                start = time.perf_counter()
+                fit = _warm_fit(
+                    events,
+                    params,
+                    camera=camera,
+                    rig=rig,
+                    p0=p0,
+                    t_launch_us=t_launch_us,
+                    cut_us=cut_us,
+                )
+                costs_s.append(time.perf_counter() - start)
+            if fit is None:
+                try:
+                    fit = autolabel.label_shot(
+                        dataclasses.replace(record, events=events), rig=rig, camera=camera
+                    ).fit
+                except autolabel.AutolabelError:
+                    fit = None
+            if fit is None:
+                params = None
+                rows.append((shot, samples.t_s[i], *([np.nan] * 4)))
+                continue
+            params = fit.params
+            rows.append(
+                (
+                    shot,
+                    samples.t_s[i],
+                    fit.impact_t_s - latency_s,
+                    autolabel.SIGMA_SCALE * float(fit.impact_sigma[2]),
+                    float(fit.impact_m[0]),
+                    autolabel.SIGMA_SCALE * float(fit.impact_sigma[0]),
+                )
+            )
+        print(f"  shot {shot + 1}/{len(dataset)} fitted", file=sys.stderr, flush=True)
+    if costs_s:
+        cost_ms = np.array(costs_s) * 1e3
+        print(
+            f"{dataset_path}: warm fit {np.median(cost_ms):.1f} ms median,"
+            f" p95 {np.percentile(cost_ms, 95):.1f} ms ({cost_ms.size} fits)",
+            flush=True,
+        )
+    return np.array(rows, dtype=np.float64).reshape(-1, _COLUMNS)
+
+
+def _warm_fit(  # type: ignore[no-untyped-def]
+    events: np.ndarray, params, *, camera: Camera, rig, p0, t_launch_us: int, cut_us: int
+) -> FitResult | None:
+    """One least squares from params on the blobs before cut_us that lie near its flight."""
+    blobs = detect_blobs(
+        events,
+        width_px=camera.width_px,
+        height_px=camera.height_px,
+        t0_us=t_launch_us,
+        t1_us=cut_us,
+        window_us=autolabel.WINDOW_US,
+        min_events=autolabel.MIN_BLOB_EVENTS,
+    )
+    blobs = blobs.take(
+        camera.in_image(blobs.uv_px, margin_px=0.0) & autolabel._inside(blobs, camera)
+    )
+    model = FlightModel(rig.ball, p0, duration_s=(cut_us - t_launch_us) * 1e-6 + 0.5)
+    predicted = autolabel._predict_all(model, camera, params, blobs)
+    inliers = best_per_window(blobs, predicted, gate_px(blobs, base_px=3.0, per_radius=0.25))
+    if inliers.size < autolabel.MIN_WINDOWS:
+        return None
+    return fit_flight(
+        model,
+        camera,
+        autolabel._observations(blobs, inliers),
+        params,
+        launch_sigma_ms=autolabel.launch_sigma_ms_of(rig),
+        radius_rel_sigma=autolabel.RADIUS_REL_SIGMA,
+    )
 
 
 def _unchecked(
@@ -147,24 +244,64 @@ def _track_row(shot: int, t_s: float) -> np.ndarray | None:
     return row
 
 
+def _impact_s(t_s: float, own: wls.ImpactEstimate) -> float | None:
+    """The impact time to use at t_s instead of the network's (`own`'s): the track's, or the
+    track's and the network's fused by their stds; None where the network's stands."""
+    row = None if STATE["use"] == "network" else _track_row(STATE["shot"], t_s)
+    if row is None:
+        return None
+    impact_s, std_s = float(row[_IMPACT]), max(float(row[_STD]), 1e-4)
+    if STATE["use"] != "track":
+        own_std = max(own.t_std_s, 1e-4)
+        impact_s = (impact_s / std_s**2 + own.t_impact_s / own_std**2) / (
+            1 / std_s**2 + 1 / own_std**2
+        )
+    return impact_s
+
+
 def _estimate(self: wls.DragImpactEstimator) -> wls.ImpactEstimate:
     """The shipped estimate, its line refitted at the track's (or the fused) impact time."""
     estimate = _SHIPPED(self)
-    row = None if STATE["use"] == "network" else _track_row(STATE["shot"], self._rows[-1][0])
-    if row is None:
+    impact_s = _impact_s(self._rows[-1][0], estimate)
+    if impact_s is None:
         return estimate
-    impact_s, std_s = float(row[_IMPACT]), max(float(row[_STD]), 1e-4)
-    if STATE["use"] == "fused":
-        own = max(estimate.t_std_s, 1e-4)
-        impact_s = (impact_s / std_s**2 + estimate.t_impact_s / own**2) / (
-            1 / std_s**2 + 1 / own**2
-        )
     refit = self._refit
     refit.reset()
     for t, x, sigma, _, sigma_ttc in self._rows:
         warped = self._warp.at(t, impact_s)
         refit.add(warped, x, sigma, impact_s - warped, sigma_ttc)
-    return refit.estimate()
+    return _with_track_x(refit.estimate(), self._rows[-1][0])
+
+
+def _with_track_x(estimate: wls.ImpactEstimate, t_s: float) -> wls.ImpactEstimate:
+    """`estimate` with its impact x the track's ("track x") or the track's and its own fused
+    by their stds ("fused x"); unchanged for the other uses."""
+    if STATE["use"] not in ("track x", "fused x"):
+        return estimate
+    row = _track_row(STATE["shot"], t_s)
+    if row is None or not np.isfinite(row[_X]):
+        return estimate
+    x_m, std_m = float(row[_X]), max(float(row[_X_STD]), 1e-4)
+    if STATE["use"] == "fused x":
+        own = max(estimate.x_std_m, 1e-4)
+        x_m = (x_m / std_m**2 + estimate.x_impact_m / own**2) / (1 / std_m**2 + 1 / own**2)
+        std_m = (1 / std_m**2 + 1 / own**2) ** -0.5
+    return dataclasses.replace(estimate, x_impact_m=x_m, x_std_m=std_m)
+
+
+def _curve_estimate(self: CurveImpactEstimator) -> wls.ImpactEstimate:
+    """The shipped curve's estimate, fitted at the track's (or the fused) impact time: its
+    online line's estimate stands in with that time for the network's."""
+    line = self._line.estimate()
+    impact_s = _impact_s(self._rows[-1][0], line)
+    if impact_s is None:
+        return _SHIPPED_CURVE(self)
+    moved = dataclasses.replace(line, t_impact_s=impact_s)
+    self._line.estimate = lambda: moved  # type: ignore[method-assign]
+    try:
+        return _with_track_x(_SHIPPED_CURVE(self), self._rows[-1][0])
+    finally:
+        del self._line.estimate
 
 
 def _track_bias_ms(samples: SampleSet, table: np.ndarray) -> tuple[float, int, int]:
@@ -233,11 +370,8 @@ def blob_count(dataset_path: Path, *, shots: int = 10) -> str:
     for shot in range(min(shots, len(dataset))):
         record = dataset.shot(shot)
         launch_us = autolabel.launch_us_of(record, rig)
-        events = record.events
-        if STATE["first_per_pixel"]:
-            events = _first_per_pixel(events, launch_us, camera.width_px)
         seen = detect_blobs(
-            events,
+            record.events,
             width_px=camera.width_px,
             height_px=camera.height_px,
             t0_us=launch_us,
@@ -284,11 +418,6 @@ def main() -> int:
         help="the fit's relative sigma of the blob radius, its depth cue (0: not used)",
     )
     parser.add_argument(
-        "--first-per-pixel",
-        action="store_true",
-        help="the track sees each pixel's first event per 2 ms window only (bursts as one)",
-    )
-    parser.add_argument(
         "--blob-count",
         action="store_true",
         help="only count the blob detector's blobs per window on each DATASET's first 10 shots",
@@ -299,9 +428,24 @@ def main() -> int:
         metavar="LEAD_MS",
         help="only fit each DATASET's labelled positions, perfect centres, up to LEAD_MS before impact",
     )
+    parser.add_argument(
+        "--warm",
+        action="store_true",
+        help="start each input's fit from the previous input's (one least squares; online cost)",
+    )
+    parser.add_argument(
+        "--motion-model",
+        choices=("drag", "curve"),
+        default="drag",
+        help="the replay's motion model (curve: the sideways-curving flight on the drag clock)",
+    )
+    parser.add_argument(
+        "--curve-accel-std",
+        type=float,
+        help="estimate.curve_accel_std_mps2 for --motion-model curve (default: the config's)",
+    )
     parser.add_argument("sets", nargs="+", type=_dataset_and_samples, help="DATASET:SAMPLES.npz")
     args = parser.parse_args()
-    STATE["first_per_pixel"] = args.first_per_pixel
     if args.blob_count:
         for dataset_path, _ in args.sets:
             print(blob_count(dataset_path), flush=True)
@@ -312,19 +456,25 @@ def main() -> int:
         return 0
     STATE["gate"] = args.gate
     suffix = "" if args.radius_sigma == autolabel.RADIUS_REL_SIGMA else f"-r{args.radius_sigma:g}"
-    suffix += "-first" if args.first_per_pixel else ""
+    suffix += "-warm" if args.warm else ""
     autolabel.RADIUS_REL_SIGMA = args.radius_sigma
     base = load_config()
     move_s = rail_move_time(PositionRecords(base.rail).table())
     predictor = load_predictor(args.model, "torch", 2)
     wls.DragImpactEstimator.estimate = _estimate  # type: ignore[method-assign]
+    CurveImpactEstimator.estimate = _curve_estimate  # type: ignore[method-assign]
+    STATE["estimate"] = {"motion_model": args.motion_model}
+    if args.curve_accel_std is not None:
+        STATE["estimate"]["curve_accel_std_mps2"] = args.curve_accel_std
     replay.replay_shot = _replay_shot
     for dataset_path, samples_path in args.sets:
         cache = samples_path.with_suffix(f".track{suffix}.npy")
         try:
             samples = load_sampleset(samples_path).flights()
-            if not cache.exists():
-                np.save(cache, fit_table(dataset_path, samples))
+            # A cache of another layout (an older script's) is refitted.
+            if not cache.exists() or np.load(cache).shape[1] != _COLUMNS:
+                fits = fit_table_warm if args.warm else fit_table
+                np.save(cache, fits(dataset_path, samples))
         except EvcatcherError as error:
             parser.error(str(error))
         table = np.load(cache)
@@ -347,6 +497,8 @@ def main() -> int:
                     ("fused", predictions, "fused"),
                     ("labels' x + network T", true_x, "network"),
                     ("labels' x + fused", true_x, "fused"),
+                    ("fused T, track's x", predictions, "track x"),
+                    ("fused T, fused x", predictions, "fused x"),
                 )
             ]
             print(f"  {mode}: " + ", ".join(cells), flush=True)
@@ -357,7 +509,7 @@ def _mean_mm(  # type: ignore[no-untyped-def]
     base, mode: str, samples: SampleSet, predictions: Predictions, *, move_s, use: str
 ) -> str:
     STATE["use"] = use
-    settings = base.estimate.model_copy(update={"mode": mode, "motion_model": "drag"})
+    settings = base.estimate.model_copy(update={"mode": mode, **STATE["estimate"]})
     config = base.model_copy(update={"estimate": settings})
     metrics = evaluate(config, samples, predictions, rail_move_s=move_s)
     impact, time_ms = metrics.impact_mm, metrics.collision_ms.mean()

@@ -26,7 +26,7 @@ from services.sensor.dataset.format import (
     write_shot,
 )
 from services.sensor.dataset.generate import generate_dataset, simulate_shot
-from services.sensor.dataset.track import detect_blobs, solve_track
+from services.sensor.dataset.track import Blobs, detect_blobs, solve_track
 from services.sensor.events import make_events, sort_events
 from services.sensor.sim.camera import Camera
 from services.sensor.sim.flight import integrate_flight
@@ -70,14 +70,9 @@ def test_flight_model_is_the_simulators_flight() -> None:
     assert np.abs(flights.position_at(t)[0] - truth.position_at(t)).max() < 1e-6
 
 
-def test_blob_centre_of_a_hand_made_ring() -> None:
-    # A ring of ON events (top) and OFF events (bottom) around (200, 150), radius 8 px.
-    angles = np.linspace(0.0, 2 * np.pi, 200, endpoint=False)
-    x = np.round(200 + 8 * np.cos(angles)).astype(np.int64)
-    y = np.round(150 + 8 * np.sin(angles)).astype(np.int64)
-    t = np.full(angles.size, 1_000_500)
-    events = sort_events(make_events(t, x, y, (y < 150).astype(np.int64)))
-    blobs = detect_blobs(
+def _blobs_of(events: np.ndarray) -> Blobs:
+    """The blobs of hand-made events in 1 ms windows of 1.000-1.002 s, 640 x 480."""
+    return detect_blobs(
         events,
         width_px=640,
         height_px=480,
@@ -86,6 +81,16 @@ def test_blob_centre_of_a_hand_made_ring() -> None:
         window_us=1000,
         min_events=5,
     )
+
+
+def test_blob_centre_of_a_hand_made_ring() -> None:
+    # A ring of ON events (top) and OFF events (bottom) around (200, 150), radius 8 px.
+    angles = np.linspace(0.0, 2 * np.pi, 200, endpoint=False)
+    x = np.round(200 + 8 * np.cos(angles)).astype(np.int64)
+    y = np.round(150 + 8 * np.sin(angles)).astype(np.int64)
+    t = np.full(angles.size, 1_000_500)
+    events = sort_events(make_events(t, x, y, (y < 150).astype(np.int64)))
+    blobs = _blobs_of(events)
     assert len(blobs) == 1
     assert np.abs(blobs.uv_px[0] - [200.0, 150.0]).max() < 0.6
     assert abs(blobs.radius_px[0] - 8.0) < 1.5
@@ -117,15 +122,7 @@ def test_a_pixels_burst_is_no_blob() -> None:
             np.ones(burst_x.size + ring_x.size, dtype=np.int64),
         )
     )
-    blobs = detect_blobs(
-        events,
-        width_px=640,
-        height_px=480,
-        t0_us=1_000_000,
-        t1_us=1_002_000,
-        window_us=1000,
-        min_events=5,
-    )
+    blobs = _blobs_of(events)
     assert len(blobs) == 1
     assert np.abs(blobs.uv_px[0] - [200.0, 150.0]).max() < 0.6
     assert blobs.events[0] == ring_x.size

@@ -79,33 +79,49 @@ STATE: dict[str, Any] = {
 }
 
 
-def fit_table(dataset_path: Path, samples: SampleSet) -> np.ndarray:
-    """(R, 6) per input from FIRST_S on: the flight fitted to the events before it."""
+def _open_unchecked(dataset_path: Path):  # type: ignore[no-untyped-def]
+    """The dataset, its camera and rig, with autolabel's whole-flight checks off: a cut
+    flight is not a whole one, and the checks that judge a whole flight do not apply."""
     dataset = open_dataset(dataset_path)
-    camera = Camera.from_dict(dataset.camera)
-    rig = dataset.rig
-    latency_s = rig.launcher.trigger_latency_s
-    # A cut flight is not a whole one: the checks that judge a whole flight do not apply.
     autolabel._checked = _unchecked
     autolabel._check_verdict = lambda *_, **__: None
+    return dataset, Camera.from_dict(dataset.camera), dataset.rig
+
+
+def _full_fit(record, events: np.ndarray, *, rig, camera: Camera) -> FitResult | None:  # type: ignore[no-untyped-def]
+    """autolabel's fit of `record` cut to `events`; None if it finds no flight."""
+    try:
+        cut = dataclasses.replace(record, events=events)
+        return autolabel.label_shot(cut, rig=rig, camera=camera).fit
+    except autolabel.AutolabelError:
+        return None
+
+
+def _row(shot: int, t_s: float, fit: FitResult | None, latency_s: float) -> tuple[float, ...]:
+    """One row of the table (the columns above); NaN where there is no fit."""
+    if fit is None:
+        return (shot, t_s, *([np.nan] * (_COLUMNS - 2)))
+    return (
+        shot,
+        t_s,
+        fit.impact_t_s - latency_s,  # launch -> trigger time origin
+        autolabel.SIGMA_SCALE * float(fit.impact_sigma[2]),
+        float(fit.impact_m[0]),
+        autolabel.SIGMA_SCALE * float(fit.impact_sigma[0]),
+    )
+
+
+def fit_table(dataset_path: Path, samples: SampleSet) -> np.ndarray:
+    """(R, 6) per input from FIRST_S on: the flight fitted to the events before it."""
+    dataset, camera, rig = _open_unchecked(dataset_path)
     rows = []
     for shot in range(len(dataset)):
         record = dataset.shot(shot)
-        shot_events = record.events
         for i in np.flatnonzero((samples.shot == shot) & (samples.t_s >= FIRST_S)):
             cut_us = int(record.trigger_us + samples.t_s[i] * 1e6)
-            events = shot_events[shot_events["t_us"] < cut_us]
-            try:
-                fit = autolabel.label_shot(
-                    dataclasses.replace(record, events=events), rig=rig, camera=camera
-                ).fit
-                impact_s = fit.impact_t_s - latency_s  # launch -> trigger time origin
-                std_s = autolabel.SIGMA_SCALE * float(fit.impact_sigma[2])
-                x_m = float(fit.impact_m[0])
-                x_std_m = autolabel.SIGMA_SCALE * float(fit.impact_sigma[0])
-            except autolabel.AutolabelError:
-                impact_s = std_s = x_m = x_std_m = np.nan
-            rows.append((shot, samples.t_s[i], impact_s, std_s, x_m, x_std_m))
+            events = record.events[record.events["t_us"] < cut_us]
+            fit = _full_fit(record, events, rig=rig, camera=camera)
+            rows.append(_row(shot, samples.t_s[i], fit, rig.launcher.trigger_latency_s))
         print(f"  shot {shot + 1}/{len(dataset)} fitted", file=sys.stderr, flush=True)
     return np.array(rows, dtype=np.float64).reshape(-1, _COLUMNS)
 
@@ -114,12 +130,7 @@ def fit_table_warm(dataset_path: Path, samples: SampleSet) -> np.ndarray:
     """fit_table's rows, each input's fit started from the previous input's (one least
     squares on the blobs gated to the previous flight) once a first full fit is there; a fit
     that loses the ball falls back to the full one. Prints the warm fits' cost."""
-    dataset = open_dataset(dataset_path)
-    camera = Camera.from_dict(dataset.camera)
-    rig = dataset.rig
-    latency_s = rig.launcher.trigger_latency_s
-    autolabel._checked = _unchecked
-    autolabel._check_verdict = lambda *_, **__: None
+    dataset, camera, rig = _open_unchecked(dataset_path)
     p0 = np.asarray(rig.launcher.position_m, dtype=np.float64)
     rows, costs_s = [], []
     for shot in range(len(dataset)):
@@ -143,27 +154,9 @@ def fit_table_warm(dataset_path: Path, samples: SampleSet) -> np.ndarray:
                 )
                 costs_s.append(time.perf_counter() - start)
             if fit is None:
-                try:
-                    fit = autolabel.label_shot(
-                        dataclasses.replace(record, events=events), rig=rig, camera=camera
-                    ).fit
-                except autolabel.AutolabelError:
-                    fit = None
-            if fit is None:
-                params = None
-                rows.append((shot, samples.t_s[i], *([np.nan] * 4)))
-                continue
-            params = fit.params
-            rows.append(
-                (
-                    shot,
-                    samples.t_s[i],
-                    fit.impact_t_s - latency_s,
-                    autolabel.SIGMA_SCALE * float(fit.impact_sigma[2]),
-                    float(fit.impact_m[0]),
-                    autolabel.SIGMA_SCALE * float(fit.impact_sigma[0]),
-                )
-            )
+                fit = _full_fit(record, events, rig=rig, camera=camera)
+            params = None if fit is None else fit.params
+            rows.append(_row(shot, samples.t_s[i], fit, rig.launcher.trigger_latency_s))
         print(f"  shot {shot + 1}/{len(dataset)} fitted", file=sys.stderr, flush=True)
     if costs_s:
         cost_ms = np.array(costs_s) * 1e3

@@ -53,7 +53,7 @@ from services.infer.runtime import load_predictor
 from services.sensor.dataset import autolabel
 from services.sensor.dataset.flightfit import FitResult, FlightModel, Observations, fit_flight
 from services.sensor.dataset.format import open_dataset
-from services.sensor.dataset.track import Blobs, best_per_window, detect_blobs, gate_px
+from services.sensor.dataset.track import Blobs, best_per_window, gate_px
 from services.sensor.sim.camera import Camera
 from shared.config import TRIGGER_MODES, load_config
 from shared.errors import EvcatcherError
@@ -172,18 +172,7 @@ def _warm_fit(  # type: ignore[no-untyped-def]
     events: np.ndarray, params, *, camera: Camera, rig, p0, t_launch_us: int, cut_us: int
 ) -> FitResult | None:
     """One least squares from params on the blobs before cut_us that lie near its flight."""
-    blobs = detect_blobs(
-        events,
-        width_px=camera.width_px,
-        height_px=camera.height_px,
-        t0_us=t_launch_us,
-        t1_us=cut_us,
-        window_us=autolabel.WINDOW_US,
-        min_events=autolabel.MIN_BLOB_EVENTS,
-    )
-    blobs = blobs.take(
-        camera.in_image(blobs.uv_px, margin_px=0.0) & autolabel._inside(blobs, camera)
-    )
+    blobs = autolabel.shot_blobs(events, camera, t0_us=t_launch_us, t1_us=cut_us)
     model = FlightModel(rig.ball, p0, duration_s=(cut_us - t_launch_us) * 1e-6 + 0.5)
     predicted = autolabel._predict_all(model, camera, params, blobs)
     inliers = best_per_window(blobs, predicted, gate_px(blobs, base_px=3.0, per_radius=0.25))
@@ -237,18 +226,21 @@ def _track_row(shot: int, t_s: float) -> np.ndarray | None:
     return row
 
 
+def _fuse(a: float, a_std: float, b: float, b_std: float) -> tuple[float, float]:
+    """Two estimates fused by their stds (inverse-variance weights): the value and its std."""
+    wa, wb = 1 / max(a_std, 1e-4) ** 2, 1 / max(b_std, 1e-4) ** 2
+    return (a * wa + b * wb) / (wa + wb), (wa + wb) ** -0.5
+
+
 def _impact_s(t_s: float, own: wls.ImpactEstimate) -> float | None:
     """The impact time to use at t_s instead of the network's (`own`'s): the track's, or the
     track's and the network's fused by their stds; None where the network's stands."""
     row = None if STATE["use"] == "network" else _track_row(STATE["shot"], t_s)
     if row is None:
         return None
-    impact_s, std_s = float(row[_IMPACT]), max(float(row[_STD]), 1e-4)
+    impact_s = float(row[_IMPACT])
     if STATE["use"] != "track":
-        own_std = max(own.t_std_s, 1e-4)
-        impact_s = (impact_s / std_s**2 + own.t_impact_s / own_std**2) / (
-            1 / std_s**2 + 1 / own_std**2
-        )
+        impact_s, _ = _fuse(impact_s, float(row[_STD]), own.t_impact_s, own.t_std_s)
     return impact_s
 
 
@@ -276,9 +268,7 @@ def _with_track_x(estimate: wls.ImpactEstimate, t_s: float) -> wls.ImpactEstimat
         return estimate
     x_m, std_m = float(row[_X]), max(float(row[_X_STD]), 1e-4)
     if STATE["use"] == "fused x":
-        own = max(estimate.x_std_m, 1e-4)
-        x_m = (x_m / std_m**2 + estimate.x_impact_m / own**2) / (1 / std_m**2 + 1 / own**2)
-        std_m = (1 / std_m**2 + 1 / own**2) ** -0.5
+        x_m, std_m = _fuse(x_m, std_m, estimate.x_impact_m, estimate.x_std_m)
     return dataclasses.replace(estimate, x_impact_m=x_m, x_std_m=std_m)
 
 
@@ -363,14 +353,8 @@ def blob_count(dataset_path: Path, *, shots: int = 10) -> str:
     for shot in range(min(shots, len(dataset))):
         record = dataset.shot(shot)
         launch_us = autolabel.launch_us_of(record, rig)
-        seen = detect_blobs(
-            record.events,
-            width_px=camera.width_px,
-            height_px=camera.height_px,
-            t0_us=launch_us,
-            t1_us=record.impact_t_us,
-            window_us=autolabel.WINDOW_US,
-            min_events=autolabel.MIN_BLOB_EVENTS,
+        seen = autolabel.shot_blobs(
+            record.events, camera, t0_us=launch_us, t1_us=record.impact_t_us, whole=False
         )
         valid = record.mocap_valid
         mocap_s = (record.mocap_t_us[valid] - launch_us) * 1e-6
@@ -464,13 +448,13 @@ def main() -> int:
         cache = samples_path.with_suffix(f".track{suffix}.npy")
         try:
             samples = load_sampleset(samples_path).flights()
+            table = np.load(cache) if cache.exists() else None
             # A cache of another layout (an older script's) is refitted.
-            if not cache.exists() or np.load(cache).shape[1] != _COLUMNS:
-                fits = fit_table_warm if args.warm else fit_table
-                np.save(cache, fits(dataset_path, samples))
+            if table is None or table.shape[1] != _COLUMNS:
+                table = (fit_table_warm if args.warm else fit_table)(dataset_path, samples)
+                np.save(cache, table)
         except EvcatcherError as error:
             parser.error(str(error))
-        table = np.load(cache)
         STATE["table"] = {int(s): table[table[:, _SHOT] == s] for s in np.unique(table[:, _SHOT])}
         STATE["shots"] = samples.shot
         predictions = predict_all(predictor, samples)

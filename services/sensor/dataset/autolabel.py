@@ -63,6 +63,7 @@ from services.sensor.dataset.track import (
     gate_px,
     ransac_track,
 )
+from services.sensor.events import Events
 from services.sensor.sim.camera import Camera
 from services.sensor.sim.mocap import MocapTrack, fit_trajectory
 from shared.catch import judge
@@ -182,23 +183,33 @@ def launch_sigma_ms_of(rig: RigConfig) -> float:
     return 1e3 * rig.launcher.trigger_jitter_s + 0.5
 
 
+def shot_blobs(
+    events: Events, camera: Camera, *, t0_us: int, t1_us: int, whole: bool = True
+) -> Blobs:
+    """The blobs the fit sees in [t0_us, t1_us): per WINDOW_US window, of at least
+    MIN_BLOB_EVENTS events; with `whole`, only those a radius and 3 px inside the image (a
+    ball cut by the image border has its centre pulled inwards: not a measurement)."""
+    blobs = detect_blobs(
+        events,
+        width_px=camera.width_px,
+        height_px=camera.height_px,
+        t0_us=t0_us,
+        t1_us=t1_us,
+        window_us=WINDOW_US,
+        min_events=MIN_BLOB_EVENTS,
+    )
+    if not whole:
+        return blobs
+    return blobs.take(camera.in_image(blobs.uv_px, margin_px=0.0) & _inside(blobs, camera))
+
+
 def label_shot(record: ShotRecord, *, rig: RigConfig, camera: Camera, seed: int = 0) -> ShotLabel:
     """Fit the flight of one shot from its events; AutolabelError with the reason if not."""
     t_launch_us = launch_us_of(record, rig)
     p0 = np.asarray(rig.launcher.position_m, dtype=np.float64)
     end_us = int(record.events["t_us"][-1]) + 1 if record.events.size else t_launch_us + 1
     span_s = max((end_us - t_launch_us) * 1e-6, 0.01)
-    blobs = detect_blobs(
-        record.events,
-        width_px=camera.width_px,
-        height_px=camera.height_px,
-        t0_us=t_launch_us,
-        t1_us=end_us,
-        window_us=WINDOW_US,
-        min_events=MIN_BLOB_EVENTS,
-    )
-    # A ball cut by the image border has its centre pulled inwards: not a measurement.
-    blobs = blobs.take(camera.in_image(blobs.uv_px, margin_px=0.0) & _inside(blobs, camera))
+    blobs = shot_blobs(record.events, camera, t0_us=t_launch_us, t1_us=end_us)
     rng = np.random.default_rng(np.random.SeedSequence([seed, record.index]))
     track, inliers = ransac_track(camera, blobs, p0_m=p0, drag_per_m=_drag_per_m(rig), rng=rng)
     if track is None or inliers.size < MIN_WINDOWS:

@@ -70,6 +70,19 @@ def test_flight_model_is_the_simulators_flight() -> None:
     assert np.abs(flights.position_at(t)[0] - truth.position_at(t)).max() < 1e-6
 
 
+def test_a_flight_flown_only_as_far_as_the_observations_is_the_same_flight() -> None:
+    model = FlightModel(RIG.ball, np.array(RIG.launcher.position_m), duration_s=1.0)
+    params = np.array([[0.4, -11.0, 2.5, 30.0, 5.0, 1.5], [-0.3, -9.0, 3.0, 10.0, -8.0, -2.0]])
+    whole = model.fly(params)
+    short = model.fly(params, until_s=0.21)  # shot time 0.2 s: 0.202 s after the -2 ms launch
+    assert short.states.shape[1] < whole.states.shape[1] / 4
+    t = np.linspace(-0.01, 0.2, 50)
+    assert np.array_equal(short.position_at(t), whole.position_at(t))
+    assert np.isnan(short.impact_t_s).all()
+    assert np.isnan(short.impact_m).all()
+    assert np.isfinite(whole.impact_t_s).all()
+
+
 def _blobs_of(events: np.ndarray) -> Blobs:
     """The blobs of hand-made events in 1 ms windows of 1.000-1.002 s, 640 x 480."""
     return detect_blobs(

@@ -205,15 +205,28 @@ class FlightModel:
         self.launch_m = np.asarray(launch_m, dtype=np.float64)
         self.steps = max(2, math.ceil(duration_s / STEP_S))
 
-    def fly(self, params: FloatArray) -> Flights:
-        """Flights of parameter rows (P, 6) (PARAM_NAMES order)."""
+    def fly(self, params: FloatArray, *, until_s: float | None = None) -> Flights:
+        """Flights of parameter rows (P, 6) (PARAM_NAMES order).
+
+        until_s: integrate only that long after launch (at most the model's duration) and
+        leave the impact NaN: the positions a fit compares with its observations, at a
+        fraction of the cost where the observations end long before the impact.
+        """
         params = np.atleast_2d(params)
         v0 = params[:, :3]
         back, side = spin_axes(v0)
         omega = 2.0 * math.pi * (params[:, 3:4] * back + params[:, 4:5] * side)
         start = np.concatenate([np.broadcast_to(self.launch_m, v0.shape), v0], axis=1)
-        states = _integrate(np.ascontiguousarray(start), omega, self.consts, STEP_S, self.steps)
+        steps = self.steps
+        if until_s is not None:
+            steps = min(steps, max(2, math.ceil(until_s / STEP_S) + 1))
+        states = _integrate(np.ascontiguousarray(start), omega, self.consts, STEP_S, steps)
         t0 = params[:, 5] * 1e-3
+        if until_s is not None:
+            nan = np.full(v0.shape[0], np.nan)
+            return Flights(
+                t0_s=t0, states=states, impact_t_s=nan, impact_m=np.full(v0.shape, np.nan)
+            )
         impact_t, impact_m = _crossings(states)
         return Flights(t0_s=t0, states=states, impact_t_s=t0 + impact_t, impact_m=impact_m)
 
@@ -286,8 +299,10 @@ class FitResult:
 def predict(
     model: FlightModel, camera: Camera, params: FloatArray, obs: Observations
 ) -> tuple[FloatArray, FloatArray, Flights]:
-    """Centres (P, K, 2) and radii (P, K) the events show for parameter rows (P, 9)."""
-    flights = model.fly(params[:, :6])
+    """Centres (P, K, 2) and radii (P, K) the events show for parameter rows (P, 9); the
+    flights are integrated only as far as the last observation (their impact NaN)."""
+    until_s = float(np.max(obs.t_s) - np.min(params[:, 5]) * 1e-3) if obs.t_s.size else 0.0
+    flights = model.fly(params[:, :6], until_s=until_s + STEP_S)
     pos = flights.position_at(obs.t_s)
     shape = pos.shape
     uv, depth = camera.project(pos.reshape(-1, 3))
@@ -306,6 +321,7 @@ def fit_flight(
     *,
     launch_sigma_ms: float,
     radius_rel_sigma: float,
+    max_nfev: int = 60,
 ) -> FitResult:
     """Least-squares flight through the observations (robust soft-L1 on the centres).
 
@@ -346,7 +362,7 @@ def fit_flight(
         loss="soft_l1",
         f_scale=2.0,
         x_scale=np.array([1.0, 1.0, 1.0, 10.0, 10.0, 1.0, 0.1, 0.1, 0.1]),
-        max_nfev=60,
+        max_nfev=max_nfev,
     )
     theta = result.x
     jm = jac(theta)

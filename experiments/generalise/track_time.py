@@ -22,6 +22,12 @@ shots).
 --warm: each input's fit started from the previous input's (one least squares, no multiple
 starts: what an online fit would cost), printing its cost; cached as SAMPLES.track-warm.npy.
 
+--particles NFEV: the multi-start's fits carried from input to input, each refitted with at
+most NFEV evaluations, the lowest cost taken (an online fit that keeps the starts), printing
+the updates' cost; cached as SAMPLES.track-pNFEV.npy.
+
+--lag-ms L: each estimate uses the fit of the input L ms before it (a fit that takes L ms).
+
 --gate: which fits the replay may use: all (none), those whose impact is not already past
 (past, the default), those also within autolabel's poor-fit limit of 30 ms (3 sigma) (std).
 
@@ -76,6 +82,7 @@ STATE: dict[str, Any] = {
     "shot": -1,
     "shots": None,
     "table": {},
+    "lag_s": 0.0,
 }
 
 
@@ -168,6 +175,92 @@ def fit_table_warm(dataset_path: Path, samples: SampleSet) -> np.ndarray:
     return np.array(rows, dtype=np.float64).reshape(-1, _COLUMNS)
 
 
+# The particles' starting spins (backspin, sidespin, rev/s) besides the acquired fit's own:
+# autolabel's multiple starts (_best_start), carried along instead of restarted.
+_PARTICLE_SPINS = ((0.0, 0.0), (25.0, 0.0), (50.0, 0.0), (25.0, 10.0), (25.0, -10.0))
+
+
+def fit_table_particles(dataset_path: Path, samples: SampleSet, nfev: int) -> np.ndarray:
+    """fit_table's rows from a set of fits carried from input to input: the first input's full
+    fit (autolabel's) and the same flight from autolabel's other starting spins; at each
+    later input every one of them refitted from where it was (at most `nfev` evaluations) on
+    the blobs gated to the best one's flight, and the lowest cost taken. Prints the updates'
+    cost."""
+    dataset, camera, rig = _open_unchecked(dataset_path)
+    p0 = np.asarray(rig.launcher.position_m, dtype=np.float64)
+    rows, costs_s = [], []
+    for shot in range(len(dataset)):
+        record = dataset.shot(shot)
+        t_launch_us = autolabel.launch_us_of(record, rig)
+        particles: list[np.ndarray] = []
+        for i in np.flatnonzero((samples.shot == shot) & (samples.t_s >= FIRST_S)):
+            cut_us = int(record.trigger_us + samples.t_s[i] * 1e6)
+            events = record.events[record.events["t_us"] < cut_us]
+            fit = None
+            if particles:
+                blobs = autolabel.shot_blobs(events, camera, t0_us=t_launch_us, t1_us=cut_us)
+                start = time.perf_counter()
+                fit, particles = _particle_update(
+                    blobs,
+                    particles,
+                    camera=camera,
+                    rig=rig,
+                    p0=p0,
+                    cut_us=cut_us,
+                    t_launch_us=t_launch_us,
+                    nfev=nfev,
+                )
+                costs_s.append(time.perf_counter() - start)
+            if fit is None:
+                fit = _full_fit(record, events, rig=rig, camera=camera)
+                particles = (
+                    []
+                    if fit is None
+                    else [fit.params]
+                    + [
+                        np.concatenate([fit.params[:3], spins, fit.params[5:]])
+                        for spins in _PARTICLE_SPINS
+                    ]
+                )
+            rows.append(_row(shot, samples.t_s[i], fit, rig.launcher.trigger_latency_s))
+        print(f"  shot {shot + 1}/{len(dataset)} fitted", file=sys.stderr, flush=True)
+    if costs_s:
+        cost_ms = np.array(costs_s) * 1e3
+        print(
+            f"{dataset_path}: particle update {np.median(cost_ms):.1f} ms median,"
+            f" p95 {np.percentile(cost_ms, 95):.1f} ms ({cost_ms.size} updates)",
+            flush=True,
+        )
+    return np.array(rows, dtype=np.float64).reshape(-1, _COLUMNS)
+
+
+def _particle_update(  # type: ignore[no-untyped-def]
+    blobs: Blobs, particles, *, camera: Camera, rig, p0, cut_us: int, t_launch_us: int, nfev: int
+) -> tuple[FitResult | None, list[np.ndarray]]:
+    """Every particle refitted on the blobs near the first (the best) one's flight; the best
+    fit and the particles, best first. (None, []) if the ball is lost."""
+    model = FlightModel(rig.ball, p0, duration_s=(cut_us - t_launch_us) * 1e-6 + 0.5)
+    predicted = autolabel._predict_all(model, camera, particles[0], blobs)
+    inliers = best_per_window(blobs, predicted, gate_px(blobs, base_px=3.0, per_radius=0.25))
+    if inliers.size < autolabel.MIN_WINDOWS:
+        return None, []
+    obs = autolabel._observations(blobs, inliers)
+    fits = [
+        fit_flight(
+            model,
+            camera,
+            obs,
+            params,
+            launch_sigma_ms=autolabel.launch_sigma_ms_of(rig),
+            radius_rel_sigma=autolabel.RADIUS_REL_SIGMA,
+            max_nfev=nfev,
+        )
+        for params in particles
+    ]
+    fits.sort(key=lambda f: f.cost)
+    return fits[0], [f.params for f in fits]
+
+
 def _warm_fit(  # type: ignore[no-untyped-def]
     events: np.ndarray, params, *, camera: Camera, rig, p0, t_launch_us: int, cut_us: int
 ) -> FitResult | None:
@@ -209,13 +302,15 @@ def _replay_shot(policy, t_s, predictions, rows):  # type: ignore[no-untyped-def
 
 
 def _track_row(shot: int, t_s: float) -> np.ndarray | None:
-    """The latest fit of `shot` at or before t_s; None if none or it failed, and by the gate:
+    """The latest fit of `shot` at or before t_s less the lag (`--lag-ms`: the fit of an input
+    that long ago, as a fit that takes that long would give it); None if none or it failed,
+    and by the gate:
     "past" if its impact is already past, "std" also if its impact time's std (3 sigma) is
     beyond autolabel's poor-fit limit."""
     table = STATE["table"].get(shot)
     if table is None:
         return None
-    at = int(np.searchsorted(table[:, _T], t_s + 1e-9)) - 1
+    at = int(np.searchsorted(table[:, _T], t_s - STATE["lag_s"] + 1e-9)) - 1
     if at < 0 or not np.isfinite(table[at, _IMPACT]):
         return None
     if STATE["gate"] != "none" and table[at, _IMPACT] <= t_s:
@@ -384,7 +479,7 @@ def _dataset_and_samples(text: str) -> tuple[Path, Path]:
     return Path(dataset), Path(samples)
 
 
-def main() -> int:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, default=Path("models/behi.pt"))
     parser.add_argument("--gate", choices=("none", "past", "std"), default="past")
@@ -411,6 +506,13 @@ def main() -> int:
         help="start each input's fit from the previous input's (one least squares; online cost)",
     )
     parser.add_argument(
+        "--particles",
+        type=int,
+        metavar="NFEV",
+        help="carry autolabel's starts from input to input, each refitted with at most NFEV"
+        " evaluations (online cost); cached as SAMPLES.track-pNFEV.npy",
+    )
+    parser.add_argument(
         "--motion-model",
         choices=("drag", "curve"),
         default="drag",
@@ -421,7 +523,18 @@ def main() -> int:
         type=float,
         help="estimate.curve_accel_std_mps2 for --motion-model curve (default: the config's)",
     )
+    parser.add_argument(
+        "--lag-ms",
+        type=float,
+        default=0.0,
+        help="use the track's fit of the input this long before each estimate (a fit's cost)",
+    )
     parser.add_argument("sets", nargs="+", type=_dataset_and_samples, help="DATASET:SAMPLES.npz")
+    return parser
+
+
+def main() -> int:
+    parser = _parser()
     args = parser.parse_args()
     if args.blob_count:
         for dataset_path, _ in args.sets:
@@ -432,8 +545,10 @@ def main() -> int:
             print(physics_only(dataset_path, args.physics_only * 1e-3), flush=True)
         return 0
     STATE["gate"] = args.gate
+    STATE["lag_s"] = args.lag_ms * 1e-3
     suffix = "" if args.radius_sigma == autolabel.RADIUS_REL_SIGMA else f"-r{args.radius_sigma:g}"
     suffix += "-warm" if args.warm else ""
+    suffix += f"-p{args.particles}" if args.particles else ""
     autolabel.RADIUS_REL_SIGMA = args.radius_sigma
     base = load_config()
     move_s = rail_move_time(PositionRecords(base.rail).table())
@@ -451,7 +566,10 @@ def main() -> int:
             table = np.load(cache) if cache.exists() else None
             # A cache of another layout (an older script's) is refitted.
             if table is None or table.shape[1] != _COLUMNS:
-                table = (fit_table_warm if args.warm else fit_table)(dataset_path, samples)
+                if args.particles:
+                    table = fit_table_particles(dataset_path, samples, args.particles)
+                else:
+                    table = (fit_table_warm if args.warm else fit_table)(dataset_path, samples)
                 np.save(cache, table)
         except EvcatcherError as error:
             parser.error(str(error))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -155,6 +156,35 @@ def test_model_files_are_checked(models: dict[str, tuple[Path, Path]], tmp_path:
         InferSettings(runtime="onnx", model_path=str(onnx_path), threads=1)
     )
     assert predictor.spec.input_size_px == SIZE_PX
+
+
+def test_a_model_file_from_another_version_names_the_settings_it_does_not_know(
+    models: dict[str, tuple[Path, Path]], tmp_path: Path
+) -> None:
+    pt, onnx_path = models["light"]
+    payload = torch.load(pt, map_location="cpu", weights_only=True)
+    train = json.loads(payload["train"])
+    train["sharpen_augment"] = 0.5
+    payload["train"] = json.dumps(train)
+    torch.save(payload, tmp_path / "newer.pt")
+    with pytest.raises(
+        CheckpointError,
+        match=r"newer\.pt was written by another version of evcatcher: its training settings "
+        r"name sharpen_augment, which this version does not have",
+    ):
+        load_predictor(tmp_path / "newer.pt", "torch")
+    train["batch_size"] = -1  # damage besides the unknown name: damage it is
+    payload["train"] = json.dumps(train)
+    torch.save(payload, tmp_path / "damaged.pt")
+    with pytest.raises(CheckpointError, match=r"damaged\.pt has damaged training settings"):
+        load_predictor(tmp_path / "damaged.pt", "torch")
+    graph = onnx.load(str(onnx_path))
+    for prop in graph.metadata_props:
+        if prop.key == SPEC_KEY:
+            prop.value = json.dumps({**json.loads(prop.value), "dropout": 0.1})
+    onnx.save(graph, str(tmp_path / "newer.onnx"))
+    with pytest.raises(CheckpointError, match=r"another version of evcatcher: .* name dropout"):
+        load_predictor(tmp_path / "newer.onnx", "onnx")
 
 
 def test_the_onnx_runtime_does_not_import_torch(models: dict[str, tuple[Path, Path]]) -> None:

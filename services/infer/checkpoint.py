@@ -19,7 +19,7 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -187,6 +187,33 @@ def _load_failure(error: Exception) -> str:
     return text.strip().splitlines()[0] if text.strip() else type(error).__name__
 
 
+_Stored = TypeVar("_Stored", bound=BaseModel)
+
+
+def settings_failure(path: Path | str, what: str, error: ValidationError) -> str:
+    """Why a model file's stored settings do not load: settings this version does not know
+    (a file from another version of evcatcher) named as such, anything else as damage."""
+    unknown = [
+        ".".join(str(part) for part in item["loc"])
+        for item in error.errors()
+        if item["type"] == "extra_forbidden"
+    ]
+    if unknown and len(unknown) == error.error_count():
+        return (
+            f"{path} was written by another version of evcatcher: its {what} name "
+            f"{', '.join(unknown)}, which this version does not have"
+        )
+    return f"{path} has damaged {what}: {error}"
+
+
+def _stored(model: type[_Stored], text: str, path: Path | str, what: str) -> _Stored:
+    """Settings stored in a checkpoint as JSON; CheckpointError saying why they do not load."""
+    try:
+        return model.model_validate_json(text)
+    except ValidationError as error:
+        raise CheckpointError(settings_failure(path, what, error)) from None
+
+
 def load_weights(model: Any, checkpoint: Checkpoint, path: Path | str) -> None:
     """Put a checkpoint's weights into the network built from its spec; raise CheckpointError
     naming the file and the first mismatches when they do not fit (a checkpoint edited, or
@@ -234,11 +261,9 @@ def load_checkpoint(path: Path | str) -> Checkpoint:
             f"{path} has checkpoint version {payload.get('version')}, expected {CHECKPOINT_VERSION}"
         )
     try:
-        spec = ModelSpec.model_validate_json(payload["spec"])
-        train = TrainSettings.model_validate_json(payload["train"])
         return Checkpoint(
-            spec=spec,
-            train=train,
+            spec=_stored(ModelSpec, payload["spec"], path, "model settings"),
+            train=_stored(TrainSettings, payload["train"], path, "training settings"),
             model_state=payload["model_state"],
             epoch=int(payload["epoch"]),
             optimizer_state=payload["optimizer_state"],

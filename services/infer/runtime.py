@@ -24,7 +24,13 @@ import numpy as np
 import numpy.typing as npt
 from pydantic import ValidationError
 
-from services.infer.checkpoint import Calibration, CheckpointError, ModelSpec, check_input_shape
+from services.infer.checkpoint import (
+    Calibration,
+    CheckpointError,
+    ModelSpec,
+    check_input_shape,
+    settings_failure,
+)
 from shared.config import InferSettings
 from shared.errors import EvcatcherError
 
@@ -227,7 +233,9 @@ class OnnxPredictor(Predictor):
         try:
             spec = ModelSpec.model_validate_json(metadata[SPEC_KEY])
         except ValidationError as error:
-            raise CheckpointError(f"{onnx_path} has damaged {SPEC_KEY} metadata: {error}") from None
+            raise CheckpointError(
+                settings_failure(onnx_path, f"{SPEC_KEY} metadata", error)
+            ) from None
         behi = json.loads(metadata[BEHI_KEY]) if BEHI_KEY in metadata else None
         calibration = None
         if CALIBRATION_KEY in metadata:

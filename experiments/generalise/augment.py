@@ -36,20 +36,6 @@ def _split(n: int, share: float) -> tuple[torch.Tensor, torch.Tensor]:
     return draw < share / 2, (draw >= share / 2) & (draw < share)
 
 
-def _edges_dropped(images: torch.Tensor) -> torch.Tensor:
-    lit = images > 0
-    padded = torch.nn.functional.pad(lit.float(), (1, 1, 1, 1))
-    inside = (
-        lit
-        & (padded[..., :-2, 1:-1] > 0)
-        & (padded[..., 2:, 1:-1] > 0)
-        & (padded[..., 1:-1, :-2] > 0)
-        & (padded[..., 1:-1, 2:] > 0)
-    )
-    drop = torch.rand((lit.shape[0], 1, *lit.shape[2:])) < 0.5
-    return images * (lit & (inside | ~drop)).to(images.dtype)
-
-
 def vary_recent(inputs: torch.Tensor, share: float) -> torch.Tensor:
     """The recent channel alone a pixel thicker or thinner (module docstring)."""
     grow, thin = _split(int(inputs.shape[0]), share)
@@ -59,7 +45,7 @@ def vary_recent(inputs: torch.Tensor, share: float) -> torch.Tensor:
         out[grow, 1:2] = grown
         out[grow, 0:1] = torch.maximum(inputs[grow, 0:1], grown)
     if bool(thin.any()):
-        out[thin, 1:2] = _edges_dropped(inputs[thin, 1:2])
+        out[thin, 1:2] = training.drop_edge_pixels(inputs[thin, 1:2])
     return out
 
 

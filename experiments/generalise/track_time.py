@@ -133,117 +133,51 @@ def fit_table(dataset_path: Path, samples: SampleSet) -> np.ndarray:
     return np.array(rows, dtype=np.float64).reshape(-1, _COLUMNS)
 
 
-def fit_table_warm(dataset_path: Path, samples: SampleSet) -> np.ndarray:
-    """fit_table's rows, each input's fit started from the previous input's (one least
-    squares on the blobs gated to the previous flight) once a first full fit is there; a fit
-    that loses the ball falls back to the full one. Prints the warm fits' cost."""
+def _carried_table(dataset_path: Path, samples: SampleSet, starts, update, what: str) -> np.ndarray:  # type: ignore[no-untyped-def]
+    """fit_table's rows from fits carried from input to input: the first input's full fit
+    gives `starts(fit)`, the parameter rows carried; each later input's `update(blobs,
+    carried, model=, camera=, rig=)` gives (fit, carried), or (None, []) where it loses the
+    ball, and then the full fit is made again. Prints the updates' cost (their blobs not
+    counted: an online track finds each window's blobs once, as the window closes)."""
     dataset, camera, rig = _open_unchecked(dataset_path)
     p0 = np.asarray(rig.launcher.position_m, dtype=np.float64)
     rows, costs_s = [], []
     for shot in range(len(dataset)):
         record = dataset.shot(shot)
         t_launch_us = autolabel.launch_us_of(record, rig)
-        params = None
+        carried: list[np.ndarray] = []
         for i in np.flatnonzero((samples.shot == shot) & (samples.t_s >= FIRST_S)):
             cut_us = int(record.trigger_us + samples.t_s[i] * 1e6)
             events = record.events[record.events["t_us"] < cut_us]
             fit = None
-            if params is not None:
-                start = time.perf_counter()
-                fit = _warm_fit(
-                    events,
-                    params,
-                    camera=camera,
-                    rig=rig,
-                    p0=p0,
-                    t_launch_us=t_launch_us,
-                    cut_us=cut_us,
-                )
-                costs_s.append(time.perf_counter() - start)
-            if fit is None:
-                fit = _full_fit(record, events, rig=rig, camera=camera)
-            params = None if fit is None else fit.params
-            rows.append(_row(shot, samples.t_s[i], fit, rig.launcher.trigger_latency_s))
-        print(f"  shot {shot + 1}/{len(dataset)} fitted", file=sys.stderr, flush=True)
-    if costs_s:
-        cost_ms = np.array(costs_s) * 1e3
-        print(
-            f"{dataset_path}: warm fit {np.median(cost_ms):.1f} ms median,"
-            f" p95 {np.percentile(cost_ms, 95):.1f} ms ({cost_ms.size} fits)",
-            flush=True,
-        )
-    return np.array(rows, dtype=np.float64).reshape(-1, _COLUMNS)
-
-
-# The particles' starting spins (backspin, sidespin, rev/s) besides the acquired fit's own:
-# autolabel's multiple starts (_best_start), carried along instead of restarted.
-_PARTICLE_SPINS = ((0.0, 0.0), (25.0, 0.0), (50.0, 0.0), (25.0, 10.0), (25.0, -10.0))
-
-
-def fit_table_particles(dataset_path: Path, samples: SampleSet, nfev: int) -> np.ndarray:
-    """fit_table's rows from a set of fits carried from input to input: the first input's full
-    fit (autolabel's) and the same flight from autolabel's other starting spins; at each
-    later input every one of them refitted from where it was (at most `nfev` evaluations) on
-    the blobs gated to the best one's flight, and the lowest cost taken. Prints the updates'
-    cost."""
-    dataset, camera, rig = _open_unchecked(dataset_path)
-    p0 = np.asarray(rig.launcher.position_m, dtype=np.float64)
-    rows, costs_s = [], []
-    for shot in range(len(dataset)):
-        record = dataset.shot(shot)
-        t_launch_us = autolabel.launch_us_of(record, rig)
-        particles: list[np.ndarray] = []
-        for i in np.flatnonzero((samples.shot == shot) & (samples.t_s >= FIRST_S)):
-            cut_us = int(record.trigger_us + samples.t_s[i] * 1e6)
-            events = record.events[record.events["t_us"] < cut_us]
-            fit = None
-            if particles:
+            if carried:
                 blobs = autolabel.shot_blobs(events, camera, t0_us=t_launch_us, t1_us=cut_us)
+                model = FlightModel(rig.ball, p0, duration_s=(cut_us - t_launch_us) * 1e-6 + 0.5)
                 start = time.perf_counter()
-                fit, particles = _particle_update(
-                    blobs,
-                    particles,
-                    camera=camera,
-                    rig=rig,
-                    p0=p0,
-                    cut_us=cut_us,
-                    t_launch_us=t_launch_us,
-                    nfev=nfev,
-                )
+                fit, carried = update(blobs, carried, model=model, camera=camera, rig=rig)
                 costs_s.append(time.perf_counter() - start)
             if fit is None:
                 fit = _full_fit(record, events, rig=rig, camera=camera)
-                particles = (
-                    []
-                    if fit is None
-                    else [fit.params]
-                    + [
-                        np.concatenate([fit.params[:3], spins, fit.params[5:]])
-                        for spins in _PARTICLE_SPINS
-                    ]
-                )
+                carried = [] if fit is None else starts(fit)
             rows.append(_row(shot, samples.t_s[i], fit, rig.launcher.trigger_latency_s))
         print(f"  shot {shot + 1}/{len(dataset)} fitted", file=sys.stderr, flush=True)
     if costs_s:
         cost_ms = np.array(costs_s) * 1e3
         print(
-            f"{dataset_path}: particle update {np.median(cost_ms):.1f} ms median,"
+            f"{dataset_path}: {what} {np.median(cost_ms):.1f} ms median,"
             f" p95 {np.percentile(cost_ms, 95):.1f} ms ({cost_ms.size} updates)",
             flush=True,
         )
     return np.array(rows, dtype=np.float64).reshape(-1, _COLUMNS)
 
 
-def _particle_update(  # type: ignore[no-untyped-def]
-    blobs: Blobs, particles, *, camera: Camera, rig, p0, cut_us: int, t_launch_us: int, nfev: int
-) -> tuple[FitResult | None, list[np.ndarray]]:
-    """Every particle refitted on the blobs near the first (the best) one's flight; the best
-    fit and the particles, best first. (None, []) if the ball is lost."""
-    model = FlightModel(rig.ball, p0, duration_s=(cut_us - t_launch_us) * 1e-6 + 0.5)
-    predicted = autolabel._predict_all(model, camera, particles[0], blobs)
+def _refits(blobs: Blobs, carried, *, model: FlightModel, camera: Camera, rig, nfev: int):  # type: ignore[no-untyped-def]
+    """Every carried row refitted from where it was (at most nfev evaluations) on the blobs
+    near the first one's flight; the fits, lowest cost first, or [] if the ball is lost."""
+    predicted = autolabel._predict_all(model, camera, carried[0], blobs)
     inliers = best_per_window(blobs, predicted, gate_px(blobs, base_px=3.0, per_radius=0.25))
     if inliers.size < autolabel.MIN_WINDOWS:
-        return None, []
+        return []
     obs = autolabel._observations(blobs, inliers)
     fits = [
         fit_flight(
@@ -255,30 +189,42 @@ def _particle_update(  # type: ignore[no-untyped-def]
             radius_rel_sigma=autolabel.RADIUS_REL_SIGMA,
             max_nfev=nfev,
         )
-        for params in particles
+        for params in carried
     ]
-    fits.sort(key=lambda f: f.cost)
-    return fits[0], [f.params for f in fits]
+    return sorted(fits, key=lambda f: f.cost)
 
 
-def _warm_fit(  # type: ignore[no-untyped-def]
-    events: np.ndarray, params, *, camera: Camera, rig, p0, t_launch_us: int, cut_us: int
-) -> FitResult | None:
-    """One least squares from params on the blobs before cut_us that lie near its flight."""
-    blobs = autolabel.shot_blobs(events, camera, t0_us=t_launch_us, t1_us=cut_us)
-    model = FlightModel(rig.ball, p0, duration_s=(cut_us - t_launch_us) * 1e-6 + 0.5)
-    predicted = autolabel._predict_all(model, camera, params, blobs)
-    inliers = best_per_window(blobs, predicted, gate_px(blobs, base_px=3.0, per_radius=0.25))
-    if inliers.size < autolabel.MIN_WINDOWS:
-        return None
-    return fit_flight(
-        model,
-        camera,
-        autolabel._observations(blobs, inliers),
-        params,
-        launch_sigma_ms=autolabel.launch_sigma_ms_of(rig),
-        radius_rel_sigma=autolabel.RADIUS_REL_SIGMA,
-    )
+def fit_table_warm(dataset_path: Path, samples: SampleSet) -> np.ndarray:
+    """fit_table's rows, each input's fit started from the previous input's (one least
+    squares on the blobs gated to the previous flight) once a first full fit is there."""
+
+    def update(blobs, carried, **context):  # type: ignore[no-untyped-def]
+        fits = _refits(blobs, carried, nfev=60, **context)
+        return (fits[0], [fits[0].params]) if fits else (None, [])
+
+    return _carried_table(dataset_path, samples, lambda fit: [fit.params], update, "warm fit")
+
+
+# The particles' starting spins (backspin, sidespin, rev/s) besides the acquired fit's own:
+# autolabel's multiple starts (_best_start), carried along instead of restarted.
+_PARTICLE_SPINS = ((0.0, 0.0), (25.0, 0.0), (50.0, 0.0), (25.0, 10.0), (25.0, -10.0))
+
+
+def fit_table_particles(dataset_path: Path, samples: SampleSet, nfev: int) -> np.ndarray:
+    """fit_table's rows from a set of fits carried from input to input: the first input's full
+    fit (autolabel's) and the same flight from autolabel's other starting spins; at each
+    later input every one of them refitted from where it was (at most `nfev` evaluations) on
+    the blobs gated to the best one's flight, and the lowest cost taken."""
+
+    def starts(fit: FitResult) -> list[np.ndarray]:
+        spun = [np.concatenate([fit.params[:3], s, fit.params[5:]]) for s in _PARTICLE_SPINS]
+        return [fit.params, *spun]
+
+    def update(blobs, carried, **context):  # type: ignore[no-untyped-def]
+        fits = _refits(blobs, carried, nfev=nfev, **context)
+        return (fits[0], [f.params for f in fits]) if fits else (None, [])
+
+    return _carried_table(dataset_path, samples, starts, update, "particle update")
 
 
 def _unchecked(

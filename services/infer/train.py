@@ -572,22 +572,27 @@ def vary_thickness(inputs: torch.Tensor, share: float) -> torch.Tensor:
     if bool(dilate.any()):
         out[dilate] = torch.nn.functional.max_pool2d(inputs[dilate], 3, stride=1, padding=1)
     if bool(thin.any()):
-        lit = inputs[thin] > 0
-        # A pixel is inside when it and its 4-neighbours are lit (a cross-shaped erosion).
-        padded = torch.nn.functional.pad(lit.float(), (1, 1, 1, 1))
-        inside = (
-            lit
-            & (padded[..., :-2, 1:-1] > 0)
-            & (padded[..., 2:, 1:-1] > 0)
-            & (padded[..., 1:-1, :-2] > 0)
-            & (padded[..., 1:-1, 2:] > 0)
-        )
-        # One draw per pixel for every channel: a pixel dropped from the BEHI is dropped from
-        # the recent channel too (an edge of the one is an edge of the other, a subset of it).
-        drop = torch.rand((lit.shape[0], 1, *lit.shape[2:])) < 0.5
-        keep = inside | ~drop
-        out[thin] = inputs[thin] * (lit & keep).to(inputs.dtype)
+        out[thin] = drop_edge_pixels(inputs[thin])
     return out
+
+
+def drop_edge_pixels(inputs: torch.Tensor) -> torch.Tensor:
+    """Binary inputs (B, C, H, W) with each edge pixel (lit, with an unlit 4-neighbour in its
+    channel) dropped with probability 1/2, from torch's global RNG."""
+    lit = inputs > 0
+    # A pixel is inside when it and its 4-neighbours are lit (a cross-shaped erosion).
+    padded = torch.nn.functional.pad(lit.float(), (1, 1, 1, 1))
+    inside = (
+        lit
+        & (padded[..., :-2, 1:-1] > 0)
+        & (padded[..., 2:, 1:-1] > 0)
+        & (padded[..., 1:-1, :-2] > 0)
+        & (padded[..., 1:-1, 2:] > 0)
+    )
+    # One draw per pixel for every channel: a pixel dropped from the BEHI is dropped from the
+    # recent channel too (an edge of the one is an edge of the other, a subset of it).
+    drop = torch.rand((lit.shape[0], 1, *lit.shape[2:])) < 0.5
+    return inputs * (lit & (inside | ~drop)).to(inputs.dtype)
 
 
 def _train_epoch(

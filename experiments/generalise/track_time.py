@@ -205,6 +205,47 @@ def fit_table_warm(dataset_path: Path, samples: SampleSet) -> np.ndarray:
     return _carried_table(dataset_path, samples, lambda fit: [fit.params], update, "warm fit")
 
 
+def fit_table_hybrid(dataset_path: Path, samples: SampleSet, period: int) -> np.ndarray:
+    """fit_table's rows from a full fit made every `period` inputs, each available only
+    `period` inputs later (a worker that takes that long per fit), and at every input one
+    least squares started from the latest available full fit on the blobs near its flight:
+    the full fit's choice of minimum, kept current. No fit before the first is available."""
+    dataset, camera, rig = _open_unchecked(dataset_path)
+    p0 = np.asarray(rig.launcher.position_m, dtype=np.float64)
+    rows, costs_s = [], []
+    for shot in range(len(dataset)):
+        record = dataset.shot(shot)
+        t_launch_us = autolabel.launch_us_of(record, rig)
+        inputs = np.flatnonzero((samples.shot == shot) & (samples.t_s >= FIRST_S))
+        made: dict[int, FitResult | None] = {}
+        for n, i in enumerate(inputs):
+            cut_us = int(record.trigger_us + samples.t_s[i] * 1e6)
+            events = record.events[record.events["t_us"] < cut_us]
+            if n % period == 0:
+                made[n] = _full_fit(record, events, rig=rig, camera=camera)
+            ready = [fit for k, fit in made.items() if k + period <= n and fit is not None]
+            fit = None
+            if ready:
+                blobs = autolabel.shot_blobs(events, camera, t0_us=t_launch_us, t1_us=cut_us)
+                model = FlightModel(rig.ball, p0, duration_s=(cut_us - t_launch_us) * 1e-6 + 0.5)
+                start = time.perf_counter()
+                fits = _refits(
+                    blobs, [ready[-1].params], model=model, camera=camera, rig=rig, nfev=60
+                )
+                costs_s.append(time.perf_counter() - start)
+                fit = fits[0] if fits else None
+            rows.append(_row(shot, samples.t_s[i], fit, rig.launcher.trigger_latency_s))
+        print(f"  shot {shot + 1}/{len(dataset)} fitted", file=sys.stderr, flush=True)
+    if costs_s:
+        cost_ms = np.array(costs_s) * 1e3
+        print(
+            f"{dataset_path}: hybrid update {np.median(cost_ms):.1f} ms median,"
+            f" p95 {np.percentile(cost_ms, 95):.1f} ms ({cost_ms.size} updates)",
+            flush=True,
+        )
+    return np.array(rows, dtype=np.float64).reshape(-1, _COLUMNS)
+
+
 # The particles' starting spins (backspin, sidespin, rev/s) besides the acquired fit's own:
 # autolabel's multiple starts (_best_start), carried along instead of restarted.
 _PARTICLE_SPINS = ((0.0, 0.0), (25.0, 0.0), (50.0, 0.0), (25.0, 10.0), (25.0, -10.0))
@@ -459,6 +500,13 @@ def _parser() -> argparse.ArgumentParser:
         " evaluations (online cost); cached as SAMPLES.track-pNFEV.npy",
     )
     parser.add_argument(
+        "--hybrid",
+        type=int,
+        metavar="PERIOD",
+        help="a full fit every PERIOD inputs, available PERIOD inputs later, and at each input"
+        " one least squares from the latest; cached as SAMPLES.track-hPERIOD.npy",
+    )
+    parser.add_argument(
         "--motion-model",
         choices=("drag", "curve"),
         default="drag",
@@ -495,6 +543,7 @@ def main() -> int:
     suffix = "" if args.radius_sigma == autolabel.RADIUS_REL_SIGMA else f"-r{args.radius_sigma:g}"
     suffix += "-warm" if args.warm else ""
     suffix += f"-p{args.particles}" if args.particles else ""
+    suffix += f"-h{args.hybrid}" if args.hybrid else ""
     autolabel.RADIUS_REL_SIGMA = args.radius_sigma
     base = load_config()
     move_s = rail_move_time(PositionRecords(base.rail).table())
@@ -512,7 +561,9 @@ def main() -> int:
             table = np.load(cache) if cache.exists() else None
             # A cache of another layout (an older script's) is refitted.
             if table is None or table.shape[1] != _COLUMNS:
-                if args.particles:
+                if args.hybrid:
+                    table = fit_table_hybrid(dataset_path, samples, args.hybrid)
+                elif args.particles:
                     table = fit_table_particles(dataset_path, samples, args.particles)
                 else:
                     table = (fit_table_warm if args.warm else fit_table)(dataset_path, samples)

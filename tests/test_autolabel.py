@@ -12,11 +12,20 @@ import pytest
 
 from evcatcher.cli import main
 from services.sensor.dataset.autolabel import (
+    STARTING_SPINS,
     AutolabelError,
     label_shot,
     labelled_record,
+    starting_points,
 )
-from services.sensor.dataset.flightfit import FlightModel
+from services.sensor.dataset.flightfit import (
+    FlightModel,
+    Observations,
+    fit_flight,
+    predict,
+    residuals,
+    robust_costs,
+)
 from services.sensor.dataset.format import (
     ShotRecord,
     Verdict,
@@ -81,6 +90,31 @@ def test_a_flight_flown_only_as_far_as_the_observations_is_the_same_flight() -> 
     assert np.isnan(short.impact_t_s).all()
     assert np.isnan(short.impact_m).all()
     assert np.isfinite(whole.impact_t_s).all()
+
+
+def test_the_fits_cost_can_be_scored_for_many_starts_at_once(
+    shots: tuple[Camera, list[ShotRecord]],
+) -> None:
+    camera, _ = shots
+    model = FlightModel(RIG.ball, np.array(RIG.launcher.position_m), duration_s=1.0)
+    truth = np.array([0.3, -11.0, 2.4, 30.0, 4.0, 0.0, 0.0, 0.0, 0.0])
+    t = np.linspace(0.02, 0.2, 40)
+    obs = Observations(t_s=t, uv_px=np.zeros((40, 2)), radius_px=np.ones(40), sigma_px=np.ones(40))
+    uv, radius, _ = predict(model, camera, truth[None], obs)
+    obs = Observations(t_s=t, uv_px=uv[0], radius_px=radius[0], sigma_px=np.full(40, 0.7))
+    options = {"launch_sigma_ms": 1.0, "radius_rel_sigma": 0.15}
+    starts = starting_points(np.array([0.25, -10.5, 2.6, 20.0, 0.0, 0.0]))
+    assert len(starts) == 1 + len(STARTING_SPINS)
+    assert [tuple(p[3:5]) for p in starts[1:]] == list(STARTING_SPINS)
+    assert all(np.array_equal(p[:3], starts[0][:3]) for p in starts)
+    rows = np.array([truth, *(np.concatenate([p, np.zeros(3)]) for p in starts)])
+    costs = robust_costs(residuals(model, camera, obs, rows, **options))
+    assert costs[0] < 1e-12  # the flight that made the observations
+    assert (costs[1:] > 1.0).all()
+    fit = fit_flight(model, camera, obs, rows[1], **options)
+    scored = robust_costs(residuals(model, camera, obs, fit.params[None], **options))[0]
+    assert scored == pytest.approx(fit.cost, rel=1e-9)
+    assert abs(fit.impact_t_s - model.fly(truth[None, :6]).impact_t_s[0]) < 1e-3
 
 
 def _blobs_of(events: np.ndarray) -> Blobs:

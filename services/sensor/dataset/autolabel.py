@@ -48,6 +48,7 @@ from services.sensor.dataset.flightfit import (
     Observations,
     fit_flight,
     predict,
+    refine,
     spin_axes,
 )
 from services.sensor.dataset.format import (
@@ -269,6 +270,21 @@ def _inside(blobs: Blobs, camera: Camera) -> npt.NDArray[np.bool_]:
     return out
 
 
+# The starting spins (backspin, sidespin, rev/s) tried besides the track's own estimate.
+STARTING_SPINS = ((0.0, 0.0), (25.0, 0.0), (50.0, 0.0), (25.0, 10.0), (25.0, -10.0))
+
+
+def starting_points(initial: FloatArray) -> list[FloatArray]:
+    """The fit's starts: `initial` (the track's velocity and spin) and the same velocity with
+    each of STARTING_SPINS."""
+    starts = [initial.copy()]
+    for spin_back, spin_side in STARTING_SPINS:
+        start = initial.copy()
+        start[3], start[4] = spin_back, spin_side
+        starts.append(start)
+    return starts
+
+
 def _best_start(
     model: FlightModel,
     camera: Camera,
@@ -276,36 +292,28 @@ def _best_start(
     initial: FloatArray,
     *,
     launch_sigma_ms: float,
+    max_nfev: int = 60,
 ) -> FloatArray:
-    """The parameters of the lowest-cost fit from `initial` and from other spins.
+    """The parameters of the lowest-cost fit from `initial` and from other spins (each fit at
+    most max_nfev evaluations).
 
     Speed and backspin trade against each other along the line of sight, so a fit can settle
     in a neighbouring valley; a few starting spins (rev/s) find the deepest one.
     """
-    best: FitResult | None = None
-    for spin_back, spin_side in (
-        (None, None),
-        (0.0, 0.0),
-        (25.0, 0.0),
-        (50.0, 0.0),
-        (25.0, 10.0),
-        (25.0, -10.0),
-    ):
-        start = initial.copy()
-        if spin_back is not None and spin_side is not None:
-            start[3], start[4] = spin_back, spin_side
-        fit = fit_flight(
+    fits = [
+        refine(
             model,
             camera,
             obs,
             start,
             launch_sigma_ms=launch_sigma_ms,
             radius_rel_sigma=RADIUS_REL_SIGMA,
+            max_nfev=max_nfev,
         )
-        if best is None or fit.cost < best.cost:
-            best = fit
-    assert best is not None
-    return best.params
+        for start in starting_points(initial)
+    ]
+    params, _, _ = min(fits, key=lambda fit: fit[1])
+    return params
 
 
 def _predict_all(

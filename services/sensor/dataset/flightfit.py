@@ -56,6 +56,9 @@ _DIFF_STEPS = np.array([1e-3, 1e-3, 1e-3, 0.05, 0.05, 0.01, 1e-3, 1e-3, 1e-3])
 # near zero (a circle through the rim events has no lighting bias; left free it trades with
 # the flight), the log radius scale is free.
 _OBS_PRIOR = np.array([0.01, 0.01, 0.5])
+# Residuals beyond this many sigmas count less than squared (soft-L1): an outlier blob does
+# not drag the flight.
+F_SCALE = 2.0
 
 
 def _derivative_py(state: FloatArray, omega: FloatArray, consts: FloatArray) -> FloatArray:
@@ -313,6 +316,86 @@ def predict(
     return uv, radius * np.exp(params[:, 8:9]), flights
 
 
+def residuals(
+    model: FlightModel,
+    camera: Camera,
+    obs: Observations,
+    rows: FloatArray,
+    *,
+    launch_sigma_ms: float,
+    radius_rel_sigma: float,
+) -> FloatArray:
+    """(P, R) the fit's residuals for parameter rows (P, 9): centre (u, v) over sigma_px;
+    radius over radius_rel_sigma of the predicted radius (the weak depth cue; 0 turns it off);
+    the launch offset over launch_sigma_ms; the observation parameters over their priors."""
+    uv, radius, _ = predict(model, camera, rows, obs)
+    centre = (uv - obs.uv_px[None]) / obs.sigma_px[None, :, None]
+    parts = [centre.reshape(rows.shape[0], -1)]
+    if radius_rel_sigma > 0:
+        parts.append((radius - obs.radius_px[None]) / (radius_rel_sigma * radius))
+    parts.append((rows[:, 5:6]) / launch_sigma_ms)
+    parts.append(rows[:, 6:9] / _OBS_PRIOR)
+    return np.concatenate(parts, axis=1)
+
+
+def robust_costs(residual: FloatArray) -> FloatArray:
+    """(P,) the cost fit_flight minimises (soft-L1 with scale F_SCALE) of residual rows (P, R)."""
+    z = (residual / F_SCALE) ** 2
+    out: FloatArray = F_SCALE**2 * np.sum(np.sqrt(1.0 + z) - 1.0, axis=1)
+    return out
+
+
+def _jacobian(residuals_of: Any, theta: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The residuals at theta (R,) and their forward-difference Jacobian (R, N_PARAMS), from
+    one evaluation of N_PARAMS + 1 rows."""
+    rows = np.repeat(theta[None], N_PARAMS + 1, axis=0)
+    rows[1:] += np.diag(_DIFF_STEPS)
+    r = residuals_of(rows)
+    return r[0], ((r[1:] - r[0]) / _DIFF_STEPS[:, None]).T
+
+
+def refine(
+    model: FlightModel,
+    camera: Camera,
+    obs: Observations,
+    initial: FloatArray,
+    *,
+    launch_sigma_ms: float,
+    radius_rel_sigma: float,
+    max_nfev: int = 60,
+) -> tuple[FloatArray, float, FloatArray]:
+    """The least squares of fit_flight alone: the parameters (9,), their cost (`residuals`,
+    robust soft-L1 on all of them: `robust_costs`) and residuals, after at most max_nfev
+    evaluations from `initial` (6 or 9 parameters)."""
+
+    def residuals_of(rows: FloatArray) -> FloatArray:
+        return residuals(
+            model,
+            camera,
+            obs,
+            rows,
+            launch_sigma_ms=launch_sigma_ms,
+            radius_rel_sigma=radius_rel_sigma,
+        )
+
+    def fun(theta: FloatArray) -> FloatArray:
+        out: FloatArray = residuals_of(theta[None])[0]
+        return out
+
+    if initial.shape[0] == 6:
+        initial = np.concatenate([initial, np.zeros(3)])
+    result = least_squares(
+        fun,
+        initial,
+        jac=lambda theta: _jacobian(residuals_of, theta)[1],
+        loss="soft_l1",
+        f_scale=F_SCALE,
+        x_scale=np.array([1.0, 1.0, 1.0, 10.0, 10.0, 1.0, 0.1, 0.1, 0.1]),
+        max_nfev=max_nfev,
+    )
+    return result.x, float(result.cost), result.fun
+
+
 def fit_flight(
     model: FlightModel,
     camera: Camera,
@@ -323,51 +406,17 @@ def fit_flight(
     radius_rel_sigma: float,
     max_nfev: int = 60,
 ) -> FitResult:
-    """Least-squares flight through the observations (robust soft-L1 on the centres).
-
-    Residuals: centre (u, v) over sigma_px; radius over radius_rel_sigma of the predicted
-    radius (the weak depth cue; 0 turns it off); the launch offset over launch_sigma_ms.
-    """
-    use_radius = radius_rel_sigma > 0
-
-    def residuals_of(rows: FloatArray) -> FloatArray:
-        uv, radius, _ = predict(model, camera, rows, obs)
-        centre = (uv - obs.uv_px[None]) / obs.sigma_px[None, :, None]
-        parts = [centre.reshape(rows.shape[0], -1)]
-        if use_radius:
-            parts.append((radius - obs.radius_px[None]) / (radius_rel_sigma * radius))
-        parts.append((rows[:, 5:6]) / launch_sigma_ms)
-        parts.append(rows[:, 6:9] / _OBS_PRIOR)
-        return np.concatenate(parts, axis=1)
-
+    """Least-squares flight through the observations (`refine`), with its covariance, impact
+    and the impact's standard errors."""
+    options: dict[str, Any] = {
+        "launch_sigma_ms": launch_sigma_ms,
+        "radius_rel_sigma": radius_rel_sigma,
+    }
+    theta, cost, fun = refine(model, camera, obs, initial, max_nfev=max_nfev, **options)
     n = N_PARAMS
-
-    def fun(theta: FloatArray) -> FloatArray:
-        out: FloatArray = residuals_of(theta[None])[0]
-        return out
-
-    def jac(theta: FloatArray) -> FloatArray:
-        rows = np.repeat(theta[None], n + 1, axis=0)
-        rows[1:] += np.diag(_DIFF_STEPS)
-        r = residuals_of(rows)
-        out: FloatArray = ((r[1:] - r[0]) / _DIFF_STEPS[:, None]).T
-        return out
-
-    if initial.shape[0] == 6:
-        initial = np.concatenate([initial, np.zeros(3)])
-    result = least_squares(
-        fun,
-        initial,
-        jac=jac,
-        loss="soft_l1",
-        f_scale=2.0,
-        x_scale=np.array([1.0, 1.0, 1.0, 10.0, 10.0, 1.0, 0.1, 0.1, 0.1]),
-        max_nfev=max_nfev,
-    )
-    theta = result.x
-    jm = jac(theta)
+    _, jm = _jacobian(lambda rows: residuals(model, camera, obs, rows, **options), theta)
     dof = max(1, jm.shape[0] - jm.shape[1])
-    chi2 = float(np.sum(result.fun**2)) / dof
+    chi2 = float(np.sum(fun**2)) / dof
     try:
         covariance = np.linalg.inv(jm.T @ jm) * max(chi2, 1.0)
     except np.linalg.LinAlgError:
@@ -395,5 +444,5 @@ def fit_flight(
         impact_sigma=impact_sigma,
         rms_px=float(np.sqrt(np.mean(residual_px**2))),
         residual_px=residual_px,
-        cost=float(result.cost),
+        cost=cost,
     )

@@ -19,12 +19,13 @@ from services.sensor.dataset.autolabel import (
     starting_points,
 )
 from services.sensor.dataset.flightfit import (
+    F_SCALE,
     FlightModel,
     Observations,
     fit_flight,
     predict,
+    refine,
     residuals,
-    robust_costs,
 )
 from services.sensor.dataset.format import (
     ShotRecord,
@@ -92,7 +93,7 @@ def test_a_flight_flown_only_as_far_as_the_observations_is_the_same_flight() -> 
     assert np.isfinite(whole.impact_t_s).all()
 
 
-def test_the_fits_cost_can_be_scored_for_many_starts_at_once(
+def test_the_starts_refine_to_the_flight_the_fit_finds(
     shots: tuple[Camera, list[ShotRecord]],
 ) -> None:
     camera, _ = shots
@@ -107,13 +108,15 @@ def test_the_fits_cost_can_be_scored_for_many_starts_at_once(
     assert len(starts) == 1 + len(STARTING_SPINS)
     assert [tuple(p[3:5]) for p in starts[1:]] == list(STARTING_SPINS)
     assert all(np.array_equal(p[:3], starts[0][:3]) for p in starts)
-    rows = np.array([truth, *(np.concatenate([p, np.zeros(3)]) for p in starts)])
-    costs = robust_costs(residuals(model, camera, obs, rows, **options))
-    assert costs[0] < 1e-12  # the flight that made the observations
-    assert (costs[1:] > 1.0).all()
-    fit = fit_flight(model, camera, obs, rows[1], **options)
-    scored = robust_costs(residuals(model, camera, obs, fit.params[None], **options))[0]
-    assert scored == pytest.approx(fit.cost, rel=1e-9)
+    # The flight that made the observations has all its residuals zero.
+    assert np.abs(residuals(model, camera, obs, truth[None], **options)).max() < 1e-9
+    params, cost, fun = refine(model, camera, obs, starts[0], **options)
+    fit = fit_flight(model, camera, obs, starts[0], **options)
+    np.testing.assert_array_equal(params, fit.params)
+    assert cost == fit.cost
+    # The soft-L1 cost of its residuals, scale F_SCALE (flightfit), and the flight found.
+    z = (fun / F_SCALE) ** 2
+    assert cost == pytest.approx(F_SCALE**2 * np.sum(np.sqrt(1 + z) - 1), rel=1e-9)
     assert abs(fit.impact_t_s - model.fly(truth[None, :6]).impact_t_s[0]) < 1e-3
 
 

@@ -338,13 +338,6 @@ def residuals(
     return np.concatenate(parts, axis=1)
 
 
-def robust_costs(residual: FloatArray) -> FloatArray:
-    """(P,) the cost fit_flight minimises (soft-L1 with scale F_SCALE) of residual rows (P, R)."""
-    z = (residual / F_SCALE) ** 2
-    out: FloatArray = F_SCALE**2 * np.sum(np.sqrt(1.0 + z) - 1.0, axis=1)
-    return out
-
-
 def _jacobian(residuals_of: Any, theta: FloatArray) -> tuple[FloatArray, FloatArray]:
     """The residuals at theta (R,) and their forward-difference Jacobian (R, N_PARAMS), from
     one evaluation of N_PARAMS + 1 rows."""
@@ -365,7 +358,7 @@ def refine(
     max_nfev: int = 60,
 ) -> tuple[FloatArray, float, FloatArray]:
     """The least squares of fit_flight alone: the parameters (9,), their cost (`residuals`,
-    robust soft-L1 on all of them: `robust_costs`) and residuals, after at most max_nfev
+    robust soft-L1 with scale F_SCALE on all of them) and residuals, after at most max_nfev
     evaluations from `initial` (6 or 9 parameters)."""
 
     def residuals_of(rows: FloatArray) -> FloatArray:

@@ -59,7 +59,7 @@ from services.infer.runtime import load_predictor
 from services.sensor.dataset import autolabel
 from services.sensor.dataset.flightfit import FitResult, FlightModel, Observations, fit_flight
 from services.sensor.dataset.format import open_dataset
-from services.sensor.dataset.track import Blobs, best_per_window, gate_px
+from services.sensor.dataset.track import Blobs, best_per_window, gate_px, solve_track
 from services.sensor.sim.camera import Camera
 from shared.config import TRIGGER_MODES, load_config
 from shared.errors import EvcatcherError
@@ -205,6 +205,56 @@ def fit_table_warm(dataset_path: Path, samples: SampleSet) -> np.ndarray:
     return _carried_table(dataset_path, samples, lambda fit: [fit.params], update, "warm fit")
 
 
+def fit_table_fresh(
+    dataset_path: Path, samples: SampleSet, nfev: int, *, previous: bool = True
+) -> np.ndarray:
+    """fit_table's rows with the full fit's starts made afresh at every input, but not its
+    track search: on the blobs near the previous input's flight, the constant-acceleration
+    track through them gives autolabel's starting points, each fitted with at most `nfev`
+    evaluations; the best of them refitted to convergence (autolabel's 60), and, with
+    `previous`, the previous input's flight too; the lower cost taken."""
+
+    def update(blobs, carried, *, model, camera, rig):  # type: ignore[no-untyped-def]
+        predicted = autolabel._predict_all(model, camera, carried[0], blobs)
+        inliers = best_per_window(blobs, predicted, gate_px(blobs, base_px=3.0, per_radius=0.25))
+        if inliers.size < autolabel.MIN_WINDOWS:
+            return None, []
+        track = solve_track(
+            camera,
+            blobs.t_s[inliers],
+            blobs.uv_px[inliers],
+            p0_m=np.asarray(rig.launcher.position_m, dtype=np.float64),
+            drag_per_m=autolabel._drag_per_m(rig),
+        )
+        obs = autolabel._observations(blobs, inliers)
+        sigma_ms = autolabel.launch_sigma_ms_of(rig)
+        converge = [carried[0]] if previous else []
+        if track is not None:
+            initial = autolabel._initial(track.v_mps, track.a_mps2, rig)
+            converge.append(
+                autolabel._best_start(
+                    model, camera, obs, initial, launch_sigma_ms=sigma_ms, max_nfev=nfev
+                )
+            )
+        fits = [
+            fit_flight(
+                model,
+                camera,
+                obs,
+                params,
+                launch_sigma_ms=sigma_ms,
+                radius_rel_sigma=autolabel.RADIUS_REL_SIGMA,
+            )
+            for params in converge
+        ]
+        if not fits:
+            return None, []
+        fit = min(fits, key=lambda f: f.cost)
+        return fit, [fit.params]
+
+    return _carried_table(dataset_path, samples, lambda fit: [fit.params], update, "fresh starts")
+
+
 def fit_table_hybrid(dataset_path: Path, samples: SampleSet, period: int) -> np.ndarray:
     """fit_table's rows from a full fit made every `period` inputs, each available only
     `period` inputs later (a worker that takes that long per fit), and at every input one
@@ -246,11 +296,6 @@ def fit_table_hybrid(dataset_path: Path, samples: SampleSet, period: int) -> np.
     return np.array(rows, dtype=np.float64).reshape(-1, _COLUMNS)
 
 
-# The particles' starting spins (backspin, sidespin, rev/s) besides the acquired fit's own:
-# autolabel's multiple starts (_best_start), carried along instead of restarted.
-_PARTICLE_SPINS = ((0.0, 0.0), (25.0, 0.0), (50.0, 0.0), (25.0, 10.0), (25.0, -10.0))
-
-
 def fit_table_particles(dataset_path: Path, samples: SampleSet, nfev: int) -> np.ndarray:
     """fit_table's rows from a set of fits carried from input to input: the first input's full
     fit (autolabel's) and the same flight from autolabel's other starting spins; at each
@@ -258,7 +303,9 @@ def fit_table_particles(dataset_path: Path, samples: SampleSet, nfev: int) -> np
     the blobs gated to the best one's flight, and the lowest cost taken."""
 
     def starts(fit: FitResult) -> list[np.ndarray]:
-        spun = [np.concatenate([fit.params[:3], s, fit.params[5:]]) for s in _PARTICLE_SPINS]
+        spun = [
+            np.concatenate([fit.params[:3], s, fit.params[5:]]) for s in autolabel.STARTING_SPINS
+        ]
         return [fit.params, *spun]
 
     def update(blobs, carried, **context):  # type: ignore[no-untyped-def]
@@ -500,6 +547,19 @@ def _parser() -> argparse.ArgumentParser:
         " evaluations (online cost); cached as SAMPLES.track-pNFEV.npy",
     )
     parser.add_argument(
+        "--fresh",
+        type=int,
+        metavar="NFEV",
+        help="autolabel's starts (at most NFEV evaluations each) made afresh at each input from"
+        " the track through the blobs near the previous flight (no track search), the best"
+        " refitted; cached as SAMPLES.track-freshNFEV.npy",
+    )
+    parser.add_argument(
+        "--no-previous",
+        action="store_true",
+        help="with --fresh: only the fresh starts, not the previous input's flight",
+    )
+    parser.add_argument(
         "--hybrid",
         type=int,
         metavar="PERIOD",
@@ -527,6 +587,17 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _fitted(args: argparse.Namespace, dataset_path: Path, samples: SampleSet) -> np.ndarray:
+    """The fit table the arguments ask for (fit_table's rows)."""
+    if args.fresh is not None:
+        return fit_table_fresh(dataset_path, samples, args.fresh, previous=not args.no_previous)
+    if args.hybrid:
+        return fit_table_hybrid(dataset_path, samples, args.hybrid)
+    if args.particles:
+        return fit_table_particles(dataset_path, samples, args.particles)
+    return (fit_table_warm if args.warm else fit_table)(dataset_path, samples)
+
+
 def main() -> int:
     parser = _parser()
     args = parser.parse_args()
@@ -544,6 +615,8 @@ def main() -> int:
     suffix += "-warm" if args.warm else ""
     suffix += f"-p{args.particles}" if args.particles else ""
     suffix += f"-h{args.hybrid}" if args.hybrid else ""
+    suffix += f"-fresh{args.fresh}" if args.fresh is not None else ""
+    suffix += "-nop" if args.no_previous else ""
     autolabel.RADIUS_REL_SIGMA = args.radius_sigma
     base = load_config()
     move_s = rail_move_time(PositionRecords(base.rail).table())
@@ -561,12 +634,7 @@ def main() -> int:
             table = np.load(cache) if cache.exists() else None
             # A cache of another layout (an older script's) is refitted.
             if table is None or table.shape[1] != _COLUMNS:
-                if args.hybrid:
-                    table = fit_table_hybrid(dataset_path, samples, args.hybrid)
-                elif args.particles:
-                    table = fit_table_particles(dataset_path, samples, args.particles)
-                else:
-                    table = (fit_table_warm if args.warm else fit_table)(dataset_path, samples)
+                table = _fitted(args, dataset_path, samples)
                 np.save(cache, table)
         except EvcatcherError as error:
             parser.error(str(error))

@@ -26,6 +26,14 @@ starts: what an online fit would cost), printing its cost; cached as SAMPLES.tra
 most NFEV evaluations, the lowest cost taken (an online fit that keeps the starts), printing
 the updates' cost; cached as SAMPLES.track-pNFEV.npy.
 
+--fresh NFEV [--no-previous]: autolabel's starts made afresh at each input from the track
+through the blobs near the previous input's flight (no track search), each at most NFEV
+evaluations, the best refitted to convergence, and (unless --no-previous) the previous
+flight too; cached as SAMPLES.track-freshNFEV[-nop].npy.
+
+--hybrid PERIOD: a full fit every PERIOD inputs, available PERIOD inputs later, and at each
+input one least squares from the latest available; cached as SAMPLES.track-hPERIOD.npy.
+
 --lag-ms L: each estimate uses the fit of the input L ms before it (a fit that takes L ms).
 
 --gate: which fits the replay may use: all (none), those whose impact is not already past

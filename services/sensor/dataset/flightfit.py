@@ -14,9 +14,11 @@ by numba when the sensor extra is installed and a numpy loop over time steps oth
 
 from __future__ import annotations
 
+import functools
 import importlib
 import importlib.util
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -338,7 +340,9 @@ def residuals(
     return np.concatenate(parts, axis=1)
 
 
-def _jacobian(residuals_of: Any, theta: FloatArray) -> tuple[FloatArray, FloatArray]:
+def _jacobian(
+    residuals_of: Callable[[FloatArray], FloatArray], theta: FloatArray
+) -> tuple[FloatArray, FloatArray]:
     """The residuals at theta (R,) and their forward-difference Jacobian (R, N_PARAMS), from
     one evaluation of N_PARAMS + 1 rows."""
     rows = np.repeat(theta[None], N_PARAMS + 1, axis=0)
@@ -361,15 +365,14 @@ def refine(
     robust soft-L1 with scale F_SCALE on all of them) and residuals, after at most max_nfev
     evaluations from `initial` (6 or 9 parameters)."""
 
-    def residuals_of(rows: FloatArray) -> FloatArray:
-        return residuals(
-            model,
-            camera,
-            obs,
-            rows,
-            launch_sigma_ms=launch_sigma_ms,
-            radius_rel_sigma=radius_rel_sigma,
-        )
+    residuals_of = functools.partial(
+        residuals,
+        model,
+        camera,
+        obs,
+        launch_sigma_ms=launch_sigma_ms,
+        radius_rel_sigma=radius_rel_sigma,
+    )
 
     def fun(theta: FloatArray) -> FloatArray:
         out: FloatArray = residuals_of(theta[None])[0]

@@ -34,6 +34,8 @@ flight too; cached as SAMPLES.track-freshNFEV[-nop].npy.
 --hybrid PERIOD: a full fit every PERIOD inputs, available PERIOD inputs later, and at each
 input one least squares from the latest available; cached as SAMPLES.track-hPERIOD.npy.
 
+--spins N: every fit tries only the first N of autolabel's starting spins (and the track's).
+
 --lag-ms L: each estimate uses the fit of the input L ms before it (a fit that takes L ms).
 
 --gate: which fits the replay may use: all (none), those whose impact is not already past
@@ -568,6 +570,13 @@ def _parser() -> argparse.ArgumentParser:
         help="with --fresh: only the fresh starts, not the previous input's flight",
     )
     parser.add_argument(
+        "--spins",
+        type=int,
+        metavar="N",
+        help="only the first N of autolabel's starting spins besides the track's own, in every"
+        " fit; cached as SAMPLES.track-...-sN.npy",
+    )
+    parser.add_argument(
         "--hybrid",
         type=int,
         metavar="PERIOD",
@@ -625,6 +634,9 @@ def main() -> int:
     suffix += f"-h{args.hybrid}" if args.hybrid else ""
     suffix += f"-fresh{args.fresh}" if args.fresh is not None else ""
     suffix += "-nop" if args.no_previous else ""
+    if args.spins is not None:
+        autolabel.STARTING_SPINS = autolabel.STARTING_SPINS[: args.spins]
+        suffix += f"-s{args.spins}"
     autolabel.RADIUS_REL_SIGMA = args.radius_sigma
     base = load_config()
     move_s = rail_move_time(PositionRecords(base.rail).table())

@@ -271,7 +271,13 @@ def _inside(blobs: Blobs, camera: Camera) -> npt.NDArray[np.bool_]:
 
 
 # The starting spins (backspin, sidespin, rev/s) tried besides the track's own estimate.
-STARTING_SPINS = ((0.0, 0.0), (25.0, 0.0), (50.0, 0.0), (25.0, 10.0), (25.0, -10.0))
+STARTING_SPINS: tuple[tuple[float, float], ...] = (
+    (0.0, 0.0),
+    (25.0, 0.0),
+    (50.0, 0.0),
+    (25.0, 10.0),
+    (25.0, -10.0),
+)
 
 
 def starting_points(initial: FloatArray) -> list[FloatArray]:

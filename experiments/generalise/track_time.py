@@ -150,7 +150,6 @@ def _carried_table(dataset_path: Path, samples: SampleSet, starts, update, what:
     ball, and then the full fit is made again. Prints the updates' cost (their blobs not
     counted: an online track finds each window's blobs once, as the window closes)."""
     dataset, camera, rig = _open_unchecked(dataset_path)
-    p0 = np.asarray(rig.launcher.position_m, dtype=np.float64)
     rows, costs_s = [], []
     for shot in range(len(dataset)):
         record = dataset.shot(shot)
@@ -161,8 +160,9 @@ def _carried_table(dataset_path: Path, samples: SampleSet, starts, update, what:
             events = record.events[record.events["t_us"] < cut_us]
             fit = None
             if carried:
-                blobs = autolabel.shot_blobs(events, camera, t0_us=t_launch_us, t1_us=cut_us)
-                model = FlightModel(rig.ball, p0, duration_s=(cut_us - t_launch_us) * 1e-6 + 0.5)
+                blobs, model = _cut_context(
+                    events, camera=camera, rig=rig, t0_us=t_launch_us, t1_us=cut_us
+                )
                 start = time.perf_counter()
                 fit, carried = update(blobs, carried, model=model, camera=camera, rig=rig)
                 costs_s.append(time.perf_counter() - start)
@@ -171,6 +171,21 @@ def _carried_table(dataset_path: Path, samples: SampleSet, starts, update, what:
                 carried = [] if fit is None else starts(fit)
             rows.append(_row(shot, samples.t_s[i], fit, rig.launcher.trigger_latency_s))
         print(f"  shot {shot + 1}/{len(dataset)} fitted", file=sys.stderr, flush=True)
+    _print_cost(dataset_path, what, costs_s)
+    return np.array(rows, dtype=np.float64).reshape(-1, _COLUMNS)
+
+
+def _cut_context(  # type: ignore[no-untyped-def]
+    events: np.ndarray, *, camera: Camera, rig, t0_us: int, t1_us: int
+) -> tuple[Blobs, FlightModel]:
+    """The blobs of a flight cut at t1_us (launched at t0_us) and the flight model to fit."""
+    blobs = autolabel.shot_blobs(events, camera, t0_us=t0_us, t1_us=t1_us)
+    p0 = np.asarray(rig.launcher.position_m, dtype=np.float64)
+    return blobs, FlightModel(rig.ball, p0, duration_s=(t1_us - t0_us) * 1e-6 + 0.5)
+
+
+def _print_cost(dataset_path: Path, what: str, costs_s: list[float]) -> None:
+    """The updates' median and p95 cost, if any were timed."""
     if costs_s:
         cost_ms = np.array(costs_s) * 1e3
         print(
@@ -178,17 +193,29 @@ def _carried_table(dataset_path: Path, samples: SampleSet, starts, update, what:
             f" p95 {np.percentile(cost_ms, 95):.1f} ms ({cost_ms.size} updates)",
             flush=True,
         )
-    return np.array(rows, dtype=np.float64).reshape(-1, _COLUMNS)
+
+
+def _gated(
+    blobs: Blobs, params: np.ndarray, *, model: FlightModel, camera: Camera
+) -> np.ndarray | None:
+    """The blobs (at most one per window) near the flight of params; None if too few."""
+    predicted = autolabel._predict_all(model, camera, params, blobs)
+    inliers = best_per_window(blobs, predicted, gate_px(blobs, base_px=3.0, per_radius=0.25))
+    return inliers if inliers.size >= autolabel.MIN_WINDOWS else None
 
 
 def _refits(blobs: Blobs, carried, *, model: FlightModel, camera: Camera, rig, nfev: int):  # type: ignore[no-untyped-def]
     """Every carried row refitted from where it was (at most nfev evaluations) on the blobs
     near the first one's flight; the fits, lowest cost first, or [] if the ball is lost."""
-    predicted = autolabel._predict_all(model, camera, carried[0], blobs)
-    inliers = best_per_window(blobs, predicted, gate_px(blobs, base_px=3.0, per_radius=0.25))
-    if inliers.size < autolabel.MIN_WINDOWS:
+    inliers = _gated(blobs, carried[0], model=model, camera=camera)
+    if inliers is None:
         return []
     obs = autolabel._observations(blobs, inliers)
+    return _fit_each(carried, obs, model=model, camera=camera, rig=rig, nfev=nfev)
+
+
+def _fit_each(rows, obs: Observations, *, model: FlightModel, camera: Camera, rig, nfev: int = 60):  # type: ignore[no-untyped-def]
+    """autolabel's fit from each parameter row (at most nfev evaluations), lowest cost first."""
     fits = [
         fit_flight(
             model,
@@ -199,7 +226,7 @@ def _refits(blobs: Blobs, carried, *, model: FlightModel, camera: Camera, rig, n
             radius_rel_sigma=autolabel.RADIUS_REL_SIGMA,
             max_nfev=nfev,
         )
-        for params in carried
+        for params in rows
     ]
     return sorted(fits, key=lambda f: f.cost)
 
@@ -225,9 +252,8 @@ def fit_table_fresh(
     `previous`, the previous input's flight too; the lower cost taken."""
 
     def update(blobs, carried, *, model, camera, rig):  # type: ignore[no-untyped-def]
-        predicted = autolabel._predict_all(model, camera, carried[0], blobs)
-        inliers = best_per_window(blobs, predicted, gate_px(blobs, base_px=3.0, per_radius=0.25))
-        if inliers.size < autolabel.MIN_WINDOWS:
+        inliers = _gated(blobs, carried[0], model=model, camera=camera)
+        if inliers is None:
             return None, []
         track = solve_track(
             camera,
@@ -246,21 +272,8 @@ def fit_table_fresh(
                     model, camera, obs, initial, launch_sigma_ms=sigma_ms, max_nfev=nfev
                 )
             )
-        fits = [
-            fit_flight(
-                model,
-                camera,
-                obs,
-                params,
-                launch_sigma_ms=sigma_ms,
-                radius_rel_sigma=autolabel.RADIUS_REL_SIGMA,
-            )
-            for params in converge
-        ]
-        if not fits:
-            return None, []
-        fit = min(fits, key=lambda f: f.cost)
-        return fit, [fit.params]
+        fits = _fit_each(converge, obs, model=model, camera=camera, rig=rig)
+        return (fits[0], [fits[0].params]) if fits else (None, [])
 
     return _carried_table(dataset_path, samples, lambda fit: [fit.params], update, "fresh starts")
 
@@ -271,7 +284,6 @@ def fit_table_hybrid(dataset_path: Path, samples: SampleSet, period: int) -> np.
     least squares started from the latest available full fit on the blobs near its flight:
     the full fit's choice of minimum, kept current. No fit before the first is available."""
     dataset, camera, rig = _open_unchecked(dataset_path)
-    p0 = np.asarray(rig.launcher.position_m, dtype=np.float64)
     rows, costs_s = [], []
     for shot in range(len(dataset)):
         record = dataset.shot(shot)
@@ -286,8 +298,9 @@ def fit_table_hybrid(dataset_path: Path, samples: SampleSet, period: int) -> np.
             ready = [fit for k, fit in made.items() if k + period <= n and fit is not None]
             fit = None
             if ready:
-                blobs = autolabel.shot_blobs(events, camera, t0_us=t_launch_us, t1_us=cut_us)
-                model = FlightModel(rig.ball, p0, duration_s=(cut_us - t_launch_us) * 1e-6 + 0.5)
+                blobs, model = _cut_context(
+                    events, camera=camera, rig=rig, t0_us=t_launch_us, t1_us=cut_us
+                )
                 start = time.perf_counter()
                 fits = _refits(
                     blobs, [ready[-1].params], model=model, camera=camera, rig=rig, nfev=60
@@ -296,13 +309,7 @@ def fit_table_hybrid(dataset_path: Path, samples: SampleSet, period: int) -> np.
                 fit = fits[0] if fits else None
             rows.append(_row(shot, samples.t_s[i], fit, rig.launcher.trigger_latency_s))
         print(f"  shot {shot + 1}/{len(dataset)} fitted", file=sys.stderr, flush=True)
-    if costs_s:
-        cost_ms = np.array(costs_s) * 1e3
-        print(
-            f"{dataset_path}: hybrid update {np.median(cost_ms):.1f} ms median,"
-            f" p95 {np.percentile(cost_ms, 95):.1f} ms ({cost_ms.size} updates)",
-            flush=True,
-        )
+    _print_cost(dataset_path, "hybrid update", costs_s)
     return np.array(rows, dtype=np.float64).reshape(-1, _COLUMNS)
 
 
@@ -312,17 +319,17 @@ def fit_table_particles(dataset_path: Path, samples: SampleSet, nfev: int) -> np
     later input every one of them refitted from where it was (at most `nfev` evaluations) on
     the blobs gated to the best one's flight, and the lowest cost taken."""
 
-    def starts(fit: FitResult) -> list[np.ndarray]:
-        spun = [
-            np.concatenate([fit.params[:3], s, fit.params[5:]]) for s in autolabel.STARTING_SPINS
-        ]
-        return [fit.params, *spun]
-
     def update(blobs, carried, **context):  # type: ignore[no-untyped-def]
         fits = _refits(blobs, carried, nfev=nfev, **context)
         return (fits[0], [f.params for f in fits]) if fits else (None, [])
 
-    return _carried_table(dataset_path, samples, starts, update, "particle update")
+    return _carried_table(
+        dataset_path,
+        samples,
+        lambda fit: autolabel.starting_points(fit.params),
+        update,
+        "particle update",
+    )
 
 
 def _unchecked(

@@ -404,13 +404,25 @@ def fit_flight(
 ) -> FitResult:
     """Least-squares flight through the observations (`refine`), with its covariance, impact
     and the impact's standard errors."""
-    options: dict[str, Any] = {
-        "launch_sigma_ms": launch_sigma_ms,
-        "radius_rel_sigma": radius_rel_sigma,
-    }
-    theta, cost, fun = refine(model, camera, obs, initial, max_nfev=max_nfev, **options)
+    residuals_of = functools.partial(
+        residuals,
+        model,
+        camera,
+        obs,
+        launch_sigma_ms=launch_sigma_ms,
+        radius_rel_sigma=radius_rel_sigma,
+    )
+    theta, cost, fun = refine(
+        model,
+        camera,
+        obs,
+        initial,
+        launch_sigma_ms=launch_sigma_ms,
+        radius_rel_sigma=radius_rel_sigma,
+        max_nfev=max_nfev,
+    )
     n = N_PARAMS
-    _, jm = _jacobian(lambda rows: residuals(model, camera, obs, rows, **options), theta)
+    _, jm = _jacobian(residuals_of, theta)
     dof = max(1, jm.shape[0] - jm.shape[1])
     chi2 = float(np.sum(fun**2)) / dof
     try:

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from evcatcher.cli import main
+from services.sensor.dataset import flightkernels
 from services.sensor.dataset.autolabel import (
     STARTING_SPINS,
     AutolabelError,
@@ -20,8 +21,10 @@ from services.sensor.dataset.autolabel import (
 )
 from services.sensor.dataset.flightfit import (
     F_SCALE,
+    STEP_S,
     FlightModel,
     Observations,
+    _predict_py,
     fit_flight,
     predict,
     refine,
@@ -101,7 +104,7 @@ def test_the_starts_refine_to_the_flight_the_fit_finds(
     truth = np.array([0.3, -11.0, 2.4, 30.0, 4.0, 0.0, 0.0, 0.0, 0.0])
     t = np.linspace(0.02, 0.2, 40)
     obs = Observations(t_s=t, uv_px=np.zeros((40, 2)), radius_px=np.ones(40), sigma_px=np.ones(40))
-    uv, radius, _ = predict(model, camera, truth[None], obs)
+    uv, radius = predict(model, camera, truth[None], obs)
     obs = Observations(t_s=t, uv_px=uv[0], radius_px=radius[0], sigma_px=np.full(40, 0.7))
     options = {"launch_sigma_ms": 1.0, "radius_rel_sigma": 0.15}
     starts = starting_points(np.array([0.25, -10.5, 2.6, 20.0, 0.0, 0.0]))
@@ -118,6 +121,70 @@ def test_the_starts_refine_to_the_flight_the_fit_finds(
     z = (fun / F_SCALE) ** 2
     assert cost == pytest.approx(F_SCALE**2 * np.sum(np.sqrt(1 + z) - 1), rel=1e-9)
     assert abs(fit.impact_t_s - model.fly(truth[None, :6]).impact_t_s[0]) < 1e-3
+
+
+def _noisy_observations(camera: Camera, model: FlightModel) -> tuple[np.ndarray, Observations]:
+    """The ball of a known flight seen 60 times with 0.7 px of noise, one blob 30 px off,
+    radii 10 % off, and the flight's parameters."""
+    rng = np.random.default_rng(0)
+    truth = np.array([0.3, -11.0, 2.4, 30.0, 4.0, 0.5, 0.01, -0.02, 0.1])
+    t = np.sort(rng.uniform(0.02, 0.2, 60))
+    blank = Observations(
+        t_s=t, uv_px=np.zeros((60, 2)), radius_px=np.ones(60), sigma_px=np.ones(60)
+    )
+    uv, radius = predict(model, camera, truth[None], blank)
+    seen = uv[0] + rng.normal(0.0, 0.7, (60, 2))
+    seen[5] += 30.0
+    obs = Observations(
+        t_s=t,
+        uv_px=seen,
+        radius_px=radius[0] * np.exp(rng.normal(0.0, 0.1, 60)),
+        sigma_px=np.full(60, 0.9),
+    )
+    return truth, obs
+
+
+def test_the_compiled_flight_fit_is_the_numpy_and_scipy_one(
+    shots: tuple[Camera, list[ShotRecord]], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    camera, _ = shots
+    camera = camera.perturbed(
+        offset_m=[0.01, 0.0, 0.0],
+        rotation_deg=[1.0, 2.0, 0.5],
+        focal_scale=1.02,
+        principal_offset_px=(3.0, -2.0),
+    )
+    camera = dataclasses.replace(camera, distortion_k=(-0.05, 0.01))
+    model = FlightModel(RIG.ball, np.array(RIG.launcher.position_m), duration_s=1.0)
+    truth, obs = _noisy_observations(camera, model)
+    assert flightkernels.observe is not None
+    assert flightkernels.solve is not None
+    # Centres and radii: rows launched at different times, observations before some launches.
+    rows = truth + np.random.default_rng(1).normal(0.0, 1.0, (10, 9)) * np.array(
+        [0.5, 1.0, 0.5, 10.0, 5.0, 2.0, 0.01, 0.01, 0.1]
+    )
+    early = dataclasses.replace(obs, t_s=np.sort(np.r_[obs.t_s[:-3], [-0.01, 0.0, 0.3]]))
+    uv, radius = predict(model, camera, rows, early)
+    until_s = float(early.t_s.max() - rows[:, 5].min() * 1e-3) + STEP_S
+    uv_np, radius_np = _predict_py(model, camera, rows, early.t_s, until_s)
+    np.testing.assert_allclose(uv, uv_np, rtol=0.0, atol=1e-9)
+    np.testing.assert_allclose(radius, radius_np, rtol=1e-12)
+    # The least squares: the same steps as scipy's, from a start off the flight.
+    options = {"launch_sigma_ms": 1.0, "radius_rel_sigma": 0.15}
+    start = np.array([0.25, -10.5, 2.6, 20.0, 0.0, 0.0])
+    for nfev in (2, 5, 60):
+        params, cost, fun = refine(model, camera, obs, start, max_nfev=nfev, **options)
+        with monkeypatch.context() as scipy_only:
+            scipy_only.setattr(flightkernels, "solve", None)
+            want = refine(model, camera, obs, start, max_nfev=nfev, **options)
+        np.testing.assert_allclose(params, want[0], rtol=0.0, atol=1e-7)
+        assert cost == pytest.approx(want[1], rel=1e-9)
+        np.testing.assert_allclose(fun, want[2], rtol=0.0, atol=1e-7)
+    # Converged, the centres lie within their noise (0.7 px over a 0.9 px sigma) and the
+    # blob 30 px off stays off: the soft-L1 loss does not let it drag the flight.
+    centre = fun[: 2 * obs.t_s.size].reshape(-1, 2)
+    assert np.median(np.abs(np.delete(centre, 5, axis=0))) < 1.0
+    assert np.hypot(*centre[5]) > 25.0
 
 
 def _blobs_of(events: np.ndarray) -> Blobs:

@@ -326,7 +326,7 @@ def _predict_all(
     model: FlightModel, camera: Camera, params: FloatArray, blobs: Blobs
 ) -> FloatArray:
     """(B,) distance of every blob from where the fitted flight puts the ball at its time."""
-    uv, _, _ = predict(model, camera, params[None], _observations(blobs, np.arange(len(blobs))))
+    uv, _ = predict(model, camera, params[None], _observations(blobs, np.arange(len(blobs))))
     out: FloatArray = np.hypot(*(uv[0] - blobs.uv_px).T)
     return out
 

@@ -8,15 +8,15 @@ axes the launcher uses (services/sensor/sim/launcher.py: b, and b x d, which cur
 sideways), and a small launch time offset. Observations are the ball's image centre per time
 window and, as a weak cue, its image radius (the ball's known radius gives its depth).
 
-Many flights are integrated at once (the Jacobian's columns), with a fixed-step RK4 compiled
-by numba when the sensor extra is installed and a numpy loop over time steps otherwise.
+Many flights are integrated at once (the Jacobian's columns) with a fixed-step RK4. With
+numba (the sensor extra) the flights, their sampling and projection and the least squares
+itself run compiled (flightkernels: scipy's algorithm, the same fit to rounding); without
+it, numpy and scipy.
 """
 
 from __future__ import annotations
 
 import functools
-import importlib
-import importlib.util
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -26,12 +26,11 @@ import numpy as np
 import numpy.typing as npt
 from scipy.optimize import least_squares
 
+from services.sensor.dataset import flightkernels
 from services.sensor.sim.camera import Camera
 from shared.config import BallSettings
 
 FloatArray = npt.NDArray[np.float64]
-
-njit: Any = importlib.import_module("numba").njit if importlib.util.find_spec("numba") else None
 
 # RK4 step: 1 ms moves the impact by well under a micrometre against the simulator's 0.5 ms
 # (the forces change on the scale of the whole flight), at half the cost.
@@ -61,6 +60,9 @@ _OBS_PRIOR = np.array([0.01, 0.01, 0.5])
 # Residuals beyond this many sigmas count less than squared (soft-L1): an outlier blob does
 # not drag the flight.
 F_SCALE = 2.0
+# The least squares' parameter scales (same order): velocity 1 m/s, spin 10 rev/s, launch
+# offset 1 ms, observation parameters 0.1.
+_X_SCALE = np.array([1.0, 1.0, 1.0, 10.0, 10.0, 1.0, 0.1, 0.1, 0.1])
 
 
 def _derivative_py(state: FloatArray, omega: FloatArray, consts: FloatArray) -> FloatArray:
@@ -95,49 +97,7 @@ def _integrate_py(
     return out
 
 
-def _integrate_nb(
-    start: FloatArray, omega: FloatArray, consts: FloatArray, h: float, steps: int
-) -> FloatArray:  # pragma: no cover - compiled by numba; _integrate_py is the same sum
-    g, drag, lift, cap, radius = consts[0], consts[1], consts[2], consts[3], consts[4]
-    n = start.shape[0]
-    out = np.empty((n, steps + 1, 6))
-    k = np.empty((4, 6))
-    tmp = np.empty(6)
-    for p in range(n):
-        w = math.sqrt(omega[p, 0] ** 2 + omega[p, 1] ** 2 + omega[p, 2] ** 2)
-        ax_ = omega[p, 0] / w if w > 0 else 0.0
-        ay_ = omega[p, 1] / w if w > 0 else 0.0
-        az_ = omega[p, 2] / w if w > 0 else 0.0
-        s = start[p].copy()
-        out[p, 0] = s
-        for i in range(steps):
-            for stage in range(4):
-                if stage == 0:
-                    for j in range(6):
-                        tmp[j] = s[j]
-                else:
-                    f = 0.5 * h if stage < 3 else h
-                    for j in range(6):
-                        tmp[j] = s[j] + f * k[stage - 1, j]
-                vx, vy, vz = tmp[3], tmp[4], tmp[5]
-                speed = math.sqrt(vx * vx + vy * vy + vz * vz)
-                sr = radius * w / speed if speed > 0 else 0.0
-                c_l = 1.5 * sr if sr < 0.1 else 0.09 + 0.6 * sr
-                c_l = min(c_l, cap)
-                kk = lift * c_l * speed
-                k[stage, 0] = vx
-                k[stage, 1] = vy
-                k[stage, 2] = vz
-                k[stage, 3] = -drag * speed * vx + kk * (ay_ * vz - az_ * vy)
-                k[stage, 4] = -drag * speed * vy + kk * (az_ * vx - ax_ * vz)
-                k[stage, 5] = -drag * speed * vz - g + kk * (ax_ * vy - ay_ * vx)
-            for j in range(6):
-                s[j] = s[j] + h / 6.0 * (k[0, j] + 2.0 * k[1, j] + 2.0 * k[2, j] + k[3, j])
-            out[p, i + 1] = s
-    return out
-
-
-_integrate: Any = njit(cache=True)(_integrate_nb) if njit is not None else _integrate_py
+_integrate: Any = flightkernels.integrate or _integrate_py
 
 
 def spin_axes(v0_mps: FloatArray) -> tuple[FloatArray, FloatArray]:
@@ -209,22 +169,26 @@ class FlightModel:
         )
         self.launch_m = np.asarray(launch_m, dtype=np.float64)
         self.steps = max(2, math.ceil(duration_s / STEP_S))
+        # The flight as the kernels take it (flightkernels): launch point, consts, step.
+        self.packed = np.concatenate([self.launch_m, self.consts, [STEP_S]])
+
+    def steps_until(self, until_s: float) -> int:
+        """The RK4 steps that reach until_s after launch (at most the model's duration)."""
+        return min(self.steps, max(2, math.ceil(until_s / STEP_S) + 1))
 
     def fly(self, params: FloatArray, *, until_s: float | None = None) -> Flights:
         """Flights of parameter rows (P, 6) (PARAM_NAMES order).
 
-        until_s: integrate only that long after launch (at most the model's duration) and
-        leave the impact NaN: the positions a fit compares with its observations, at a
-        fraction of the cost where the observations end long before the impact.
+        until_s: integrate only that long after launch (`steps_until`) and leave the impact
+        NaN: the positions a fit compares with its observations, at a fraction of the cost
+        where the observations end long before the impact.
         """
         params = np.atleast_2d(params)
         v0 = params[:, :3]
         back, side = spin_axes(v0)
         omega = 2.0 * math.pi * (params[:, 3:4] * back + params[:, 4:5] * side)
         start = np.concatenate([np.broadcast_to(self.launch_m, v0.shape), v0], axis=1)
-        steps = self.steps
-        if until_s is not None:
-            steps = min(steps, max(2, math.ceil(until_s / STEP_S) + 1))
+        steps = self.steps if until_s is None else self.steps_until(until_s)
         states = _integrate(np.ascontiguousarray(start), omega, self.consts, STEP_S, steps)
         t0 = params[:, 5] * 1e-3
         if until_s is not None:
@@ -303,19 +267,47 @@ class FitResult:
 
 def predict(
     model: FlightModel, camera: Camera, params: FloatArray, obs: Observations
-) -> tuple[FloatArray, FloatArray, Flights]:
-    """Centres (P, K, 2) and radii (P, K) the events show for parameter rows (P, 9); the
-    flights are integrated only as far as the last observation (their impact NaN)."""
+) -> tuple[FloatArray, FloatArray]:
+    """Centres (P, K, 2) and radii (P, K) the events show for parameter rows (P, 9), from
+    flights integrated only as far as the last observation."""
     until_s = float(np.max(obs.t_s) - np.min(params[:, 5]) * 1e-3) if obs.t_s.size else 0.0
-    flights = model.fly(params[:, :6], until_s=until_s + STEP_S)
-    pos = flights.position_at(obs.t_s)
+    until_s += STEP_S
+    if flightkernels.observe is None:
+        return _predict_py(model, camera, params, obs.t_s, until_s)
+    uv, radius = flightkernels.observe(
+        np.ascontiguousarray(params, dtype=np.float64),
+        model.packed,
+        model.steps_until(until_s),
+        np.ascontiguousarray(obs.t_s, dtype=np.float64),
+        _packed_camera(camera),
+    )
+    return uv, radius
+
+
+def _packed_camera(camera: Camera) -> FloatArray:
+    """The camera as the kernels take it (flightkernels): rotation, position, lens."""
+    return np.concatenate(
+        [
+            np.asarray(camera.rotation, dtype=np.float64).ravel(),
+            np.asarray(camera.position_m, dtype=np.float64),
+            [camera.focal_px, *camera.principal_px, *camera.distortion_k],
+        ]
+    )
+
+
+def _predict_py(
+    model: FlightModel, camera: Camera, params: FloatArray, t_s: FloatArray, until_s: float
+) -> tuple[FloatArray, FloatArray]:
+    """predict without numba: the flights' states, sampled and projected in numpy."""
+    flights = model.fly(params[:, :6], until_s=until_s)
+    pos = flights.position_at(t_s)
     shape = pos.shape
     uv, depth = camera.project(pos.reshape(-1, 3))
     radius = camera.focal_px * float(model.consts[4]) / np.maximum(depth, 1e-3)
     uv = np.where(np.isfinite(uv), uv, 1e4).reshape(shape[0], shape[1], 2)
     radius = radius.reshape(shape[0], shape[1])
     uv = uv + radius[..., None] * params[:, None, 6:8]
-    return uv, radius * np.exp(params[:, 8:9]), flights
+    return uv, radius * np.exp(params[:, 8:9])
 
 
 def residuals(
@@ -330,7 +322,7 @@ def residuals(
     """(P, R) the fit's residuals for parameter rows (P, 9): centre (u, v) over sigma_px;
     radius over radius_rel_sigma of the predicted radius (the weak depth cue; 0 turns it off);
     the launch offset over launch_sigma_ms; the observation parameters over their priors."""
-    uv, radius, _ = predict(model, camera, rows, obs)
+    uv, radius = predict(model, camera, rows, obs)
     centre = (uv - obs.uv_px[None]) / obs.sigma_px[None, :, None]
     parts = [centre.reshape(rows.shape[0], -1)]
     if radius_rel_sigma > 0:
@@ -380,13 +372,28 @@ def refine(
 
     if initial.shape[0] == 6:
         initial = np.concatenate([initial, np.zeros(3)])
+    if flightkernels.solve is not None and obs.t_s.size:
+        problem = (
+            model.packed,
+            _packed_camera(camera),
+            np.column_stack([obs.t_s, obs.uv_px, obs.radius_px, obs.sigma_px]).astype(np.float64),
+            np.array([radius_rel_sigma, launch_sigma_ms, *_OBS_PRIOR, F_SCALE]),
+        )
+        x, cost, fun = flightkernels.solve(
+            np.ascontiguousarray(initial, dtype=np.float64),
+            max_nfev,
+            model.steps,
+            problem,
+            np.stack([_X_SCALE, _DIFF_STEPS]),
+        )
+        return x, float(cost), fun
     result = least_squares(
         fun,
         initial,
         jac=lambda theta: _jacobian(residuals_of, theta)[1],
         loss="soft_l1",
         f_scale=F_SCALE,
-        x_scale=np.array([1.0, 1.0, 1.0, 10.0, 10.0, 1.0, 0.1, 0.1, 0.1]),
+        x_scale=_X_SCALE,
         max_nfev=max_nfev,
     )
     return result.x, float(result.cost), result.fun
@@ -435,7 +442,7 @@ def fit_flight(
     impact = np.column_stack([flights.impact_m[:, 0], flights.impact_m[:, 2], flights.impact_t_s])
     grad = (impact[1:] - impact[0]) / _DIFF_STEPS[:, None]
     impact_sigma = np.sqrt(np.maximum(np.einsum("ia,ij,ja->a", grad, covariance, grad), 0.0))
-    uv, _, _ = predict(model, camera, theta[None], obs)
+    uv, _ = predict(model, camera, theta[None], obs)
     residual_px = np.hypot(*(uv[0] - obs.uv_px).T)
     best = Flights(
         t0_s=flights.t0_s[:1],

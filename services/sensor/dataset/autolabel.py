@@ -63,6 +63,7 @@ from services.sensor.dataset.track import (
     detect_blobs,
     gate_px,
     ransac_track,
+    solve_track,
 )
 from services.sensor.events import Events
 from services.sensor.sim.camera import Camera
@@ -185,11 +186,18 @@ def launch_sigma_ms_of(rig: RigConfig) -> float:
 
 
 def shot_blobs(
-    events: Events, camera: Camera, *, t0_us: int, t1_us: int, whole: bool = True
+    events: Events,
+    camera: Camera,
+    *,
+    t0_us: int,
+    t1_us: int,
+    whole: bool = True,
+    hot: npt.NDArray[np.bool_] | None = None,
 ) -> Blobs:
     """The blobs the fit sees in [t0_us, t1_us): per WINDOW_US window, of at least
     MIN_BLOB_EVENTS events; with `whole`, only those a radius and 3 px inside the image (a
-    ball cut by the image border has its centre pulled inwards: not a measurement)."""
+    ball cut by the image border has its centre pulled inwards: not a measurement). hot: the
+    pixels to drop (detect_blobs: by default those of `events`)."""
     blobs = detect_blobs(
         events,
         width_px=camera.width_px,
@@ -198,6 +206,7 @@ def shot_blobs(
         t1_us=t1_us,
         window_us=WINDOW_US,
         min_events=MIN_BLOB_EVENTS,
+        hot=hot,
     )
     if not whole:
         return blobs
@@ -207,11 +216,24 @@ def shot_blobs(
 def label_shot(record: ShotRecord, *, rig: RigConfig, camera: Camera, seed: int = 0) -> ShotLabel:
     """Fit the flight of one shot from its events; AutolabelError with the reason if not."""
     t_launch_us = launch_us_of(record, rig)
-    p0 = np.asarray(rig.launcher.position_m, dtype=np.float64)
     end_us = int(record.events["t_us"][-1]) + 1 if record.events.size else t_launch_us + 1
-    span_s = max((end_us - t_launch_us) * 1e-6, 0.01)
     blobs = shot_blobs(record.events, camera, t0_us=t_launch_us, t1_us=end_us)
     rng = np.random.default_rng(np.random.SeedSequence([seed, record.index]))
+    fit, inliers = fit_blobs(
+        blobs, rig=rig, camera=camera, span_s=max((end_us - t_launch_us) * 1e-6, 0.01), rng=rng
+    )
+    label = _checked(fit, blobs, inliers, camera=camera, t_launch_us=t_launch_us)
+    _check_verdict(label, record, rig)
+    return label
+
+
+def fit_blobs(
+    blobs: Blobs, *, rig: RigConfig, camera: Camera, span_s: float, rng: np.random.Generator
+) -> tuple[FitResult, npt.NDArray[np.int64]]:
+    """The flight through a shot's blobs (times since the launch, span_s of them): the track
+    found among them (RANSAC), the fit from its best start, its gates narrowed; the fit and
+    its inlier blobs. AutolabelError if no track holds MIN_WINDOWS windows."""
+    p0 = np.asarray(rig.launcher.position_m, dtype=np.float64)
     track, inliers = ransac_track(camera, blobs, p0_m=p0, drag_per_m=_drag_per_m(rig), rng=rng)
     if track is None or inliers.size < MIN_WINDOWS:
         raise AutolabelError(
@@ -252,9 +274,47 @@ def label_shot(record: ShotRecord, *, rig: RigConfig, camera: Camera, seed: int 
         launch_sigma_ms=launch_sigma_ms,
         radius_rel_sigma=RADIUS_REL_SIGMA,
     )
-    label = _checked(fit, blobs, inliers, camera=camera, t_launch_us=t_launch_us)
-    _check_verdict(label, record, rig)
-    return label
+    return fit, inliers
+
+
+def refresh(
+    blobs: Blobs, previous: FitResult, *, rig: RigConfig, camera: Camera, span_s: float
+) -> FitResult | None:
+    """The flight through a shot's blobs so far, from the fit of fewer of them (`previous`):
+    the blobs near its flight (one per window), the track through them, the starts from it
+    (ONLINE_SPINS) given two evaluations each and the best fitted to convergence; None if
+    fewer than MIN_WINDOWS blobs lie near it or they give no track (then `fit_blobs` again).
+    An online track's update: 10 ms where `fit_blobs` takes 0.1-0.2 s (docs/results.md)."""
+    p0 = np.asarray(rig.launcher.position_m, dtype=np.float64)
+    model = FlightModel(rig.ball, p0, duration_s=span_s + 0.5)
+    predicted = _predict_all(model, camera, previous.params, blobs)
+    inliers = best_per_window(blobs, predicted, gate_px(blobs, base_px=3.0, per_radius=0.25))
+    if inliers.size < MIN_WINDOWS:
+        return None
+    track = solve_track(
+        camera, blobs.t_s[inliers], blobs.uv_px[inliers], p0_m=p0, drag_per_m=_drag_per_m(rig)
+    )
+    if track is None:
+        return None
+    obs = _observations(blobs, inliers)
+    launch_sigma_ms = launch_sigma_ms_of(rig)
+    params = _best_start(
+        model,
+        camera,
+        obs,
+        _initial(track.v_mps, track.a_mps2, rig),
+        launch_sigma_ms=launch_sigma_ms,
+        max_nfev=2,
+        spins=ONLINE_SPINS,
+    )
+    return fit_flight(
+        model,
+        camera,
+        obs,
+        params,
+        launch_sigma_ms=launch_sigma_ms,
+        radius_rel_sigma=RADIUS_REL_SIGMA,
+    )
 
 
 def _inside(blobs: Blobs, camera: Camera) -> npt.NDArray[np.bool_]:
@@ -280,11 +340,18 @@ STARTING_SPINS: tuple[tuple[float, float], ...] = (
 )
 
 
-def starting_points(initial: FloatArray) -> list[FloatArray]:
+# The online track's (`refresh`): the first two do as well as all five at each input
+# (docs/results.md, "The impact time from the ball's track").
+ONLINE_SPINS = STARTING_SPINS[:2]
+
+
+def starting_points(
+    initial: FloatArray, spins: tuple[tuple[float, float], ...] | None = None
+) -> list[FloatArray]:
     """The fit's starts: `initial` (the track's velocity and spin) and the same velocity with
-    each of STARTING_SPINS."""
+    each of `spins` (STARTING_SPINS by default)."""
     starts = [initial.copy()]
-    for spin_back, spin_side in STARTING_SPINS:
+    for spin_back, spin_side in STARTING_SPINS if spins is None else spins:
         start = initial.copy()
         start[3], start[4] = spin_back, spin_side
         starts.append(start)
@@ -299,6 +366,7 @@ def _best_start(
     *,
     launch_sigma_ms: float,
     max_nfev: int = 60,
+    spins: tuple[tuple[float, float], ...] | None = None,
 ) -> FloatArray:
     """The parameters of the lowest-cost fit from `initial` and from other spins (each fit at
     most max_nfev evaluations).
@@ -316,7 +384,7 @@ def _best_start(
             radius_rel_sigma=RADIUS_REL_SIGMA,
             max_nfev=max_nfev,
         )
-        for start in starting_points(initial)
+        for start in starting_points(initial, spins)
     ]
     params, _, _ = min(fits, key=lambda fit: fit[1])
     return params

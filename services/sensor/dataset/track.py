@@ -97,12 +97,16 @@ def detect_blobs(
     t1_us: int,
     window_us: int,
     min_events: int,
+    hot: npt.NDArray[np.bool_] | None = None,
 ) -> Blobs:
     """Blobs of the events in [t0_us, t1_us), per window of window_us (module docstring).
 
-    events: (N,) EVENT_DTYPE sorted by time. Times of the blobs are s since t0_us.
+    events: (N,) EVENT_DTYPE sorted by time. Times of the blobs are s since t0_us. hot: the
+    (H * W,) pixels to drop, `hot_pixels` of the events by default (an online track passes
+    those of the events before the shot: a few windows cannot tell a hot pixel).
     """
-    hot = hot_pixels(events, width_px=width_px, height_px=height_px)
+    if hot is None:
+        hot = hot_pixels(events, width_px=width_px, height_px=height_px)
     t = events["t_us"]
     x = events["x"].astype(np.int64)
     y = events["y"].astype(np.int64)
@@ -312,6 +316,67 @@ def solve_track(
     return _model(solution, p0_m, drag_per_m)
 
 
+def _solve_tracks(
+    camera: Camera, t_s: FloatArray, uv_px: FloatArray, *, p0_m: FloatArray, drag_per_m: float
+) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
+    """solve_track for H sets of K image points at once (t_s (H, K), uv_px (H, K, 2)): their
+    v (H, 3), a (H, 3) and which solved (finite); each least squares by the pseudo-inverse
+    with lstsq's cutoff, so each row is solve_track's."""
+    n_sets, k = t_s.shape
+    rays = camera.ray_directions(uv_px.reshape(-1, 2))
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    base = p0_m - camera.position_m
+    t = np.maximum(t_s, 0.0)
+    speed = np.full(n_sets, 10.0)
+    weight = np.full((n_sets, k), 1.0 / max(float(np.linalg.norm(base)), 0.1))
+    cross = _skew(rays).reshape(n_sets, k, 3, 3)
+    rhs = -np.einsum("hkij,j->hki", cross, base)
+    solution = np.zeros((n_sets, 5))
+    ok = np.ones(n_sets, dtype=bool)
+    cutoff = np.finfo(np.float64).eps * max(3 * k, 5)
+    for _ in range(4):
+        kv = drag_per_m * speed
+        safe = np.where(kv > 1e-9, kv, 1.0)[:, None]
+        tau = np.where(kv[:, None] > 1e-9, np.log1p(safe * t) / safe, t)
+        half_t2 = 0.5 * t * t
+        rows = np.concatenate(
+            [
+                cross * tau[..., None, None],
+                cross[..., 0:1] * half_t2[..., None, None],
+                cross[..., 2:3] * half_t2[..., None, None],
+            ],
+            axis=3,
+        )
+        w = weight[..., None, None]
+        design = (rows * w).reshape(n_sets, -1, 5)
+        target = (rhs * w[..., 0]).reshape(n_sets, -1)
+        with np.errstate(invalid="ignore"):
+            finite = np.isfinite(design).all(axis=(1, 2)) & np.isfinite(target).all(axis=1)
+        design[~finite], target[~finite] = 0.0, 0.0
+        solution = np.einsum("hij,hj->hi", np.linalg.pinv(design, rcond=cutoff), target)
+        ok &= finite & np.isfinite(solution).all(axis=1)
+        solution[~ok] = 0.0
+        speed = np.clip(np.linalg.norm(solution[:, :3], axis=1), 1.0, 40.0)
+        a = np.stack([solution[:, 3], np.zeros(n_sets), solution[:, 4]], axis=1)
+        positions = _track_positions(solution[:, :3], a, t_s, p0_m=p0_m, drag_per_m=drag_per_m)
+        weight = 1.0 / np.maximum(np.linalg.norm(positions - camera.position_m, axis=2), 0.1)
+    a = np.stack([solution[:, 3], np.zeros(n_sets), solution[:, 4]], axis=1)
+    return solution[:, :3].copy(), a, ok
+
+
+def _track_positions(
+    v: FloatArray, a: FloatArray, t_s: FloatArray, *, p0_m: FloatArray, drag_per_m: float
+) -> FloatArray:
+    """TrackModel.position_at for H tracks (v, a (H, 3)) at times t_s ((H, K) or (K,)):
+    (H, K, 3)."""
+    t = np.broadcast_to(np.maximum(t_s, 0.0), (v.shape[0], np.shape(t_s)[-1]))
+    kv = drag_per_m * np.linalg.norm(v, axis=1)
+    safe = np.where(kv > 1e-9, kv, 1.0)[:, None]
+    tau = np.where(kv[:, None] > 1e-9, np.log1p(safe * t) / safe, t)
+    out: FloatArray = p0_m + tau[..., None] * v[:, None] + 0.5 * (t * t)[..., None] * a[:, None]
+    return out
+
+
 def _model(solution: FloatArray, p0_m: FloatArray, drag_per_m: float) -> TrackModel:
     return TrackModel(
         p0_m=p0_m,
@@ -373,24 +438,31 @@ def ransac_track(
     if windows.size < _RANSAC_SAMPLE + 2:
         return None, empty
     loose = gate_px(blobs, base_px=6.0, per_radius=0.5)
-    best: tuple[int, TrackModel | None, IntArray] = (0, None, empty)
     by_window = [np.flatnonzero(blobs.window == w) for w in windows]
     groups = np.array_split(np.arange(windows.size), _RANSAC_SAMPLE)
-    for _ in range(_RANSAC_ITERATIONS):
+    picks = np.empty((_RANSAC_ITERATIONS, _RANSAC_SAMPLE), dtype=np.int64)
+    for h in range(_RANSAC_ITERATIONS):
         # One window from each quarter of the track's time: spread samples pin the curve.
         chosen = [int(rng.choice(group)) for group in groups]
-        pick = np.array([rng.choice(by_window[c]) for c in chosen])
-        model = solve_track(
-            camera, blobs.t_s[pick], blobs.uv_px[pick], p0_m=p0_m, drag_per_m=drag_per_m
-        )
-        if model is None or model.v_mps[1] >= 0:
-            continue
-        inliers = best_per_window(blobs, track_residuals(camera, model, blobs), loose)
-        if inliers.size > best[0]:
-            best = (int(inliers.size), model, inliers)
-    model, inliers = best[1], best[2]
-    if model is None:
+        picks[h] = [rng.choice(by_window[c]) for c in chosen]
+    v, a, ok = _solve_tracks(
+        camera, blobs.t_s[picks], blobs.uv_px[picks], p0_m=p0_m, drag_per_m=drag_per_m
+    )
+    ok &= v[:, 1] < 0
+    if not ok.any():
         return None, empty
+    # Every hypothesis's windows with a blob within the loose gate; the first of the most.
+    positions = _track_positions(v[ok], a[ok], blobs.t_s, p0_m=p0_m, drag_per_m=drag_per_m)
+    uv, depth = camera.project(positions.reshape(-1, 3))
+    residual = np.hypot(*(uv - np.tile(blobs.uv_px, (positions.shape[0], 1))).T)
+    near = (depth > 0) & (residual <= np.tile(loose, positions.shape[0]))
+    seen = np.zeros((positions.shape[0], blobs.windows + 1), dtype=bool)
+    rows = np.repeat(np.arange(positions.shape[0]), len(blobs))
+    seen[rows[near], np.tile(blobs.window, positions.shape[0])[near]] = True
+    best = int(np.argmax(seen.sum(axis=1)))
+    h = int(np.flatnonzero(ok)[best])
+    model = TrackModel(p0_m=p0_m, v_mps=v[h].copy(), a_mps2=a[h].copy(), drag_per_m=drag_per_m)
+    inliers = best_per_window(blobs, track_residuals(camera, model, blobs), loose)
     for base, per in ((6.0, 0.5), (4.0, 0.35), (3.0, 0.25)):
         refit = solve_track(
             camera, blobs.t_s[inliers], blobs.uv_px[inliers], p0_m=p0_m, drag_per_m=drag_per_m

@@ -43,6 +43,7 @@ from services.sensor.collect import REPORT_NAME as COLLECT_REPORT
 from services.sensor.collect import read_report
 from services.sensor.dataset.flightfit import (
     PARAM_NAMES,
+    STEP_S,
     FitResult,
     FlightModel,
     Observations,
@@ -228,11 +229,18 @@ def label_shot(record: ShotRecord, *, rig: RigConfig, camera: Camera, seed: int 
 
 
 def fit_blobs(
-    blobs: Blobs, *, rig: RigConfig, camera: Camera, span_s: float, rng: np.random.Generator
+    blobs: Blobs,
+    *,
+    rig: RigConfig,
+    camera: Camera,
+    span_s: float,
+    rng: np.random.Generator,
+    step_s: float = STEP_S,
 ) -> tuple[FitResult, npt.NDArray[np.int64]]:
     """The flight through a shot's blobs (times since the launch, span_s of them): the track
     found among them (RANSAC), the fit from its best start, its gates narrowed; the fit and
-    its inlier blobs. AutolabelError if no track holds MIN_WINDOWS windows."""
+    its inlier blobs. AutolabelError if no track holds MIN_WINDOWS windows. step_s: the
+    flight's integration step (FlightModel)."""
     p0 = np.asarray(rig.launcher.position_m, dtype=np.float64)
     track, inliers = ransac_track(camera, blobs, p0_m=p0, drag_per_m=_drag_per_m(rig), rng=rng)
     if track is None or inliers.size < MIN_WINDOWS:
@@ -240,7 +248,7 @@ def fit_blobs(
             f"ball not found: {0 if track is None else inliers.size} windows with a track "
             f"(need {MIN_WINDOWS}) among {len(blobs)} blobs"
         )
-    model = FlightModel(rig.ball, p0, duration_s=span_s + 0.5)
+    model = FlightModel(rig.ball, p0, duration_s=span_s + 0.5, step_s=step_s)
     launch_sigma_ms = launch_sigma_ms_of(rig)
     params = _best_start(
         model,
@@ -278,7 +286,13 @@ def fit_blobs(
 
 
 def refresh(
-    blobs: Blobs, previous: FitResult, *, rig: RigConfig, camera: Camera, span_s: float
+    blobs: Blobs,
+    previous: FitResult,
+    *,
+    rig: RigConfig,
+    camera: Camera,
+    span_s: float,
+    step_s: float = STEP_S,
 ) -> FitResult | None:
     """The flight through a shot's blobs so far, from the fit of fewer of them (`previous`):
     the blobs near its flight (one per window), the track through them, the starts from it
@@ -286,7 +300,7 @@ def refresh(
     fewer than MIN_WINDOWS blobs lie near it or they give no track (then `fit_blobs` again).
     An online track's update: 10 ms where `fit_blobs` takes 0.1-0.2 s (docs/results.md)."""
     p0 = np.asarray(rig.launcher.position_m, dtype=np.float64)
-    model = FlightModel(rig.ball, p0, duration_s=span_s + 0.5)
+    model = FlightModel(rig.ball, p0, duration_s=span_s + 0.5, step_s=step_s)
     predicted = _predict_all(model, camera, previous.params, blobs)
     inliers = best_per_window(blobs, predicted, gate_px(blobs, base_px=3.0, per_radius=0.25))
     if inliers.size < MIN_WINDOWS:
@@ -343,6 +357,9 @@ STARTING_SPINS: tuple[tuple[float, float], ...] = (
 # The online track's (`refresh`): the first two do as well as all five at each input
 # (docs/results.md, "The impact time from the ball's track").
 ONLINE_SPINS = STARTING_SPINS[:2]
+# Its integration step: the forces change on the scale of the whole flight, so 4 ms RK4
+# steps put the impact within a micrometre of 1 ms ones, at a quarter of the cost.
+ONLINE_STEP_S = 0.004
 
 
 def starting_points(

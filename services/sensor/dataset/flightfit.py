@@ -116,7 +116,7 @@ def spin_axes(v0_mps: FloatArray) -> tuple[FloatArray, FloatArray]:
 
 @dataclass(frozen=True)
 class Flights:
-    """P integrated flights from the launcher, sampled every STEP_S from their launch.
+    """P integrated flights from the launcher, sampled every step_s from their launch.
 
     t0_s: (P,) launch times (s, in the shot's time base); states: (P, S, 6) position and
     velocity; impact_t_s (P,) and impact_m (P, 3): the first crossing of y = 0 (NaN if none).
@@ -126,6 +126,7 @@ class Flights:
     states: FloatArray
     impact_t_s: FloatArray
     impact_m: FloatArray
+    step_s: float = STEP_S
 
     def position_at(self, t_s: FloatArray) -> FloatArray:
         """Ball centres (P, K, 3) at shot times t_s (K,), cubic Hermite between samples.
@@ -133,7 +134,8 @@ class Flights:
         Before its launch a ball sits at the launch point; past the last sample it stays there.
         """
         n = self.states.shape[1]
-        local = (t_s[None, :] - self.t0_s[:, None]) / STEP_S
+        h = self.step_s
+        local = (t_s[None, :] - self.t0_s[:, None]) / h
         local = np.clip(local, 0.0, n - 1.0)
         i = np.minimum(local.astype(np.int64), n - 2)
         s = (local - i)[..., None]
@@ -144,10 +146,7 @@ class Flights:
         h01 = -2 * s**3 + 3 * s**2
         h11 = s**3 - s**2
         out: FloatArray = (
-            h00 * a[..., :3]
-            + h10 * STEP_S * a[..., 3:]
-            + h01 * b[..., :3]
-            + h11 * STEP_S * b[..., 3:]
+            h00 * a[..., :3] + h10 * h * a[..., 3:] + h01 * b[..., :3] + h11 * h * b[..., 3:]
         )
         return out
 
@@ -155,7 +154,14 @@ class Flights:
 class FlightModel:
     """The rig's ball and launcher as a function from parameters to flights."""
 
-    def __init__(self, ball: BallSettings, launch_m: FloatArray, *, duration_s: float) -> None:
+    def __init__(
+        self,
+        ball: BallSettings,
+        launch_m: FloatArray,
+        *,
+        duration_s: float,
+        step_s: float = STEP_S,
+    ) -> None:
         area_m2 = math.pi * ball.radius_m**2
         half_rho_a_per_m = 0.5 * ball.air_density_kgpm3 * area_m2 / ball.mass_kg
         self.consts = np.array(
@@ -168,13 +174,14 @@ class FlightModel:
             ]
         )
         self.launch_m = np.asarray(launch_m, dtype=np.float64)
-        self.steps = max(2, math.ceil(duration_s / STEP_S))
+        self.step_s = step_s
+        self.steps = max(2, math.ceil(duration_s / step_s))
         # The flight as the kernels take it (flightkernels): launch point, consts, step.
-        self.packed = np.concatenate([self.launch_m, self.consts, [STEP_S]])
+        self.packed = np.concatenate([self.launch_m, self.consts, [step_s]])
 
     def steps_until(self, until_s: float) -> int:
         """The RK4 steps that reach until_s after launch (at most the model's duration)."""
-        return min(self.steps, max(2, math.ceil(until_s / STEP_S) + 1))
+        return min(self.steps, max(2, math.ceil(until_s / self.step_s) + 1))
 
     def fly(self, params: FloatArray, *, until_s: float | None = None) -> Flights:
         """Flights of parameter rows (P, 6) (PARAM_NAMES order).
@@ -189,19 +196,30 @@ class FlightModel:
         omega = 2.0 * math.pi * (params[:, 3:4] * back + params[:, 4:5] * side)
         start = np.concatenate([np.broadcast_to(self.launch_m, v0.shape), v0], axis=1)
         steps = self.steps if until_s is None else self.steps_until(until_s)
-        states = _integrate(np.ascontiguousarray(start), omega, self.consts, STEP_S, steps)
+        states = _integrate(np.ascontiguousarray(start), omega, self.consts, self.step_s, steps)
         t0 = params[:, 5] * 1e-3
         if until_s is not None:
             nan = np.full(v0.shape[0], np.nan)
             return Flights(
-                t0_s=t0, states=states, impact_t_s=nan, impact_m=np.full(v0.shape, np.nan)
+                t0_s=t0,
+                states=states,
+                impact_t_s=nan,
+                impact_m=np.full(v0.shape, np.nan),
+                step_s=self.step_s,
             )
-        impact_t, impact_m = _crossings(states)
-        return Flights(t0_s=t0, states=states, impact_t_s=t0 + impact_t, impact_m=impact_m)
+        impact_t, impact_m = _crossings(states, self.step_s)
+        return Flights(
+            t0_s=t0,
+            states=states,
+            impact_t_s=t0 + impact_t,
+            impact_m=impact_m,
+            step_s=self.step_s,
+        )
 
 
-def _crossings(states: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """First crossing of y = 0 of each flight (P, S, 6): time since launch (P,), point (P, 3).
+def _crossings(states: FloatArray, h: float) -> tuple[FloatArray, FloatArray]:
+    """First crossing of y = 0 of each flight (P, S, 6) sampled every h s: time since launch
+    (P,), point (P, 3).
 
     Newton on the cubic Hermite of y inside the step where y changes sign; NaN if none.
     """
@@ -216,19 +234,19 @@ def _crossings(states: FloatArray) -> tuple[FloatArray, FloatArray]:
     for _ in range(8):
         h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
         h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
-        f = h00 * a[:, 1] + h10 * STEP_S * a[:, 4] + h01 * b[:, 1] + h11 * STEP_S * b[:, 4]
+        f = h00 * a[:, 1] + h10 * h * a[:, 4] + h01 * b[:, 1] + h11 * h * b[:, 4]
         d = (
             (6 * s**2 - 6 * s) * a[:, 1]
-            + (3 * s**2 - 4 * s + 1) * STEP_S * a[:, 4]
+            + (3 * s**2 - 4 * s + 1) * h * a[:, 4]
             + (-6 * s**2 + 6 * s) * b[:, 1]
-            + (3 * s**2 - 2 * s) * STEP_S * b[:, 4]
+            + (3 * s**2 - 2 * s) * h * b[:, 4]
         )
         s = np.clip(s - f / np.where(d != 0, d, -1.0), 0.0, 1.0)
     ss = s[:, None]
     h00, h10 = 2 * ss**3 - 3 * ss**2 + 1, ss**3 - 2 * ss**2 + ss
     h01, h11 = -2 * ss**3 + 3 * ss**2, ss**3 - ss**2
-    point = h00 * a[:, :3] + h10 * STEP_S * a[:, 3:] + h01 * b[:, :3] + h11 * STEP_S * b[:, 3:]
-    t = (i + s) * STEP_S
+    point = h00 * a[:, :3] + h10 * h * a[:, 3:] + h01 * b[:, :3] + h11 * h * b[:, 3:]
+    t = (i + s) * h
     t = np.where(has, t, np.nan)
     point[~has] = np.nan
     return t, point
@@ -271,7 +289,7 @@ def predict(
     """Centres (P, K, 2) and radii (P, K) the events show for parameter rows (P, 9), from
     flights integrated only as far as the last observation."""
     until_s = float(np.max(obs.t_s) - np.min(params[:, 5]) * 1e-3) if obs.t_s.size else 0.0
-    until_s += STEP_S
+    until_s += model.step_s
     if flightkernels.observe is None:
         return _predict_py(model, camera, params, obs.t_s, until_s)
     uv, radius = flightkernels.observe(
@@ -445,6 +463,7 @@ def fit_flight(
     uv, _ = predict(model, camera, theta[None], obs)
     residual_px = np.hypot(*(uv[0] - obs.uv_px).T)
     best = Flights(
+        step_s=flights.step_s,
         t0_s=flights.t0_s[:1],
         states=flights.states[:1],
         impact_t_s=flights.impact_t_s[:1],

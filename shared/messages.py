@@ -118,6 +118,22 @@ class Prediction(Message):
     presence: float = Field(1.0, ge=0, le=1)
 
 
+class Track(Message):
+    """The ball's flight fitted to its image so far (the sensor's track stage, `[track]`):
+    its impact with the rail plane and the fit's standard errors."""
+
+    schema_name = "track"
+    shot_id: int = Field(ge=0)
+    as_of_us: int  # the fit saw the events before this time
+    t_impact_us: int
+    t_std_s: float = Field(gt=0, le=10)
+    x_impact_m: float = Field(ge=-10, le=10)
+    x_std_m: float = Field(gt=0, le=10)
+    windows: int = Field(ge=0)  # the 2 ms windows whose blob the fit used
+    rms_px: float = Field(ge=0)
+    wall_ns: int = Field(ge=0)  # published (host wall clock)
+
+
 class Estimate(Message):
     """The impact estimate after the latest prediction; `committed` on the deciding one."""
 

@@ -30,6 +30,7 @@ from shared.messages import (
     ShotResult,
     ShotStart,
     ShotTruth,
+    Track,
 )
 from shared.wire import Message
 
@@ -86,6 +87,13 @@ BEHI = Topic(
     publishers=("sensor",),
     subscribers=("infer", "viz"),
     what="one binary event history image of a shot",
+)
+TRACK = Topic(
+    "sensor/track",
+    Track,
+    publishers=("sensor",),
+    subscribers=("estimate",),
+    what="the ball's flight fitted to its image so far: impact time and x (`[track]`)",
 )
 PREDICTION = Topic(
     "infer/prediction",
@@ -175,6 +183,7 @@ RESULT = Topic(
 TOPICS: tuple[Topic[Message], ...] = (
     SHOT_START,
     BEHI,
+    TRACK,
     PREDICTION,
     ESTIMATE,
     RAIL_COMMAND,

@@ -557,3 +557,52 @@ def test_next_due_of_a_quiet_shot_gives_it_up_when_ticked_just_after() -> None:
     outcome = policy.on_tick(due + 1e-4)
     assert isinstance(outcome, GiveUp)
     assert "no prediction" in outcome.reason
+
+
+def test_the_drag_estimate_fuses_the_latest_track_while_it_is_recent() -> None:
+    from services.estimate.wls import TrackFix, fuse
+
+    config = parse_config(
+        {"estimate": {"mode": "deadline", "motion_model": "drag", "track_max_age_s": 0.03}}
+    )
+    policy = make_policy(config, rail_move_s=_rail_move_s)
+    policy.on_trigger(TRIGGER_S)
+    preds = _stream(12, sigma_m=0.01)
+    assert not _feed(policy, preds)
+    own = policy.current_estimate()
+    assert own is not None
+    last_s = preds[-1].t_s
+    # On the caller's clock, as predictions: seen up to the latest prediction, impact 20 ms
+    # before the network's, sure of it.
+    sure = TrackFix(
+        as_of_s=last_s,
+        t_impact_s=TRIGGER_S + own.t_impact_s - 0.02,
+        t_std_s=1e-4,
+        x_impact_m=own.x_impact_m + 0.03,
+        x_std_m=1e-4,
+    )
+    policy.on_track(sure)
+    fused = policy.current_estimate()
+    assert fused is not None
+    # Fused by the stds (the network's here as sure as the track's: exact predictions).
+    want_s, _ = fuse(own.t_impact_s - 0.02, 1e-4, own.t_impact_s, own.t_std_s)
+    assert fused.t_impact_s == pytest.approx(want_s, abs=1e-6)
+    assert own.t_impact_s - 0.02 <= fused.t_impact_s < own.t_impact_s - 1e-3
+    assert own.x_impact_m < fused.x_impact_m <= own.x_impact_m + 0.03
+    # Older than track_max_age_s before the latest prediction, or its impact already past:
+    # the network's estimate stands.
+    for stale in (
+        dataclasses.replace(sure, as_of_s=last_s - 0.031),
+        dataclasses.replace(sure, t_impact_s=last_s - 0.001),
+    ):
+        policy.on_track(stale)
+        again = policy.current_estimate()
+        assert again is not None
+        assert again.t_impact_s == own.t_impact_s
+    # A new shot forgets the track.
+    policy.on_track(sure)
+    policy.on_trigger(TRIGGER_S + 2.0)
+    assert not _feed(policy, [dataclasses.replace(p, t_s=p.t_s + 2.0) for p in preds])
+    after = policy.current_estimate()
+    assert after is not None
+    assert after.t_impact_s == pytest.approx(own.t_impact_s, abs=1e-9)

@@ -14,6 +14,7 @@ import pytest
 from evcatcher.cli import main as cli_main
 from evcatcher.launch import Host
 from evcatcher.testing.stack import TINY_SIZE_PX, Collector, free_port
+from shared import topology
 from shared.config import BehiSettings, RigConfig, load_config
 from shared.keys import Keys
 from shared.messages import (
@@ -26,6 +27,8 @@ from shared.messages import (
     ServiceStats,
     ShotResult,
     ShotStart,
+    ShotTruth,
+    Track,
 )
 from shared.session import now_ns, wait_for_liveliness
 from shared.wire import decode, encode
@@ -206,6 +209,37 @@ connect = ["tcp/127.0.0.1:{port_a}"]
 """
     )
     return config
+
+
+def test_the_estimate_fuses_the_sensors_track_over_the_wire(tmp_path: Path) -> None:
+    port = free_port()
+    overrides = local_overrides(port, ["estimate", "actuate"], **{"estimate.mode": '"deadline"'})
+    with running(overrides, tmp_path=tmp_path) as host:
+        assert host.router is not None
+        keys = Keys("sim")
+        commands = Collector(host.router, keys.rail_command, RailCommand)
+        track_pub = host.router.declare_publisher(keys.of(topology.TRACK))
+        pred_pub, trigger_us = _open_shot(host, keys)
+        for prediction in _predictions(trigger_us, n=40, ttc0_s=0.41, sigma_m=0.01):
+            if commands.wait(bool, 0.01):
+                break
+            pred_pub.put(encode(prediction))
+            # The sensor's track, as sure as can be, of the events up to this BEHI: the ball
+            # lands at 0.30 m, where the predictions' line says 0.205.
+            track = Track(
+                shot_id=7,
+                as_of_us=prediction.t_us,
+                t_impact_us=trigger_us + 410_000,
+                t_std_s=1e-4,
+                x_impact_m=0.30,
+                x_std_m=1e-4,
+                windows=40,
+                rms_px=0.5,
+                wall_ns=now_ns(),
+            )
+            track_pub.put(encode(track))
+        assert commands.wait(bool, 2.0), "no command"
+    assert commands.items[0].target_x_m == pytest.approx(0.30, abs=0.005)
 
 
 def test_deadline_mode_commits_at_the_rails_deadline_over_the_wire(tmp_path: Path) -> None:
@@ -500,3 +534,25 @@ def test_the_sensor_records_each_shot_with_the_rail_and_the_verdict(
         # The carriage went to the position record nearest the command's target.
         reached = np.abs(record.rail_x_m - targets[shot_id]).min()
         assert reached <= 0.011, (reached, targets[shot_id])  # records are 20 mm apart
+
+
+def test_the_sensor_publishes_its_track_of_a_simulated_shot(tmp_path: Path) -> None:
+    overrides = [
+        *local_overrides(free_port(), ["sensor"]),
+        "track.enabled=true",
+        'estimate.mode="deadline"',
+    ]
+    keys = Keys("sim")
+    with running(overrides, tmp_path=tmp_path) as host:
+        assert host.router is not None
+        tracks = Collector(host.router, keys.of(topology.TRACK), Track)
+        truths = Collector(host.router, keys.truth, ShotTruth)
+        host.router.declare_publisher(keys.fire).put(encode(FireShot(shot_id=5, seed=0)))
+        assert truths.wait(bool, 30.0), "no shot"
+        assert tracks.wait(lambda items: len(items) >= 5, 30.0), "no track"
+    truth = truths.items[0]
+    late = tracks.items[-1]
+    assert {t.shot_id for t in tracks.items} == {5}
+    assert all(b.as_of_us > a.as_of_us for a, b in zip(tracks.items, tracks.items[1:]))
+    # The flight the track fits lands where the simulator's did, about.
+    assert late.x_impact_m == pytest.approx(truth.impact_x_m, abs=0.05)

@@ -80,12 +80,13 @@ def test_the_access_policy_protects_the_topics_that_move_the_rail() -> None:
 
 def test_replay_sends_the_sensor_data_by_default_and_actuator_keys_only_when_named() -> None:
     keys = Keys("sim")
-    assert DEFAULT_KEYS == ("sensor/shot_start", "sensor/behi")
+    assert DEFAULT_KEYS == ("sensor/shot_start", "sensor/behi", "sensor/track")
     assert actuator_keys(keys) == {keys.rail_command, keys.heartbeat, keys.estop, keys.fire}
     every = [keys.of(t) for t in TOPICS]
     assert [k for k in every if chosen(k, root=keys.root, patterns=None)] == [
         keys.shot_start,
         keys.behi,
+        keys.of(topology.TRACK),
     ]
     wildcard = [k for k in every if chosen(k, root=keys.root, patterns=["*"])]
     assert keys.rail_command not in wildcard

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -448,3 +449,34 @@ def test_drag_refit_equals_the_batch_form_on_the_warped_clock(weighted: bool, wi
     for field in ("x_impact_m", "t_impact_s", "b0_m", "b1_mps", "x_std_m", "t_std_s"):
         assert getattr(got, field) == pytest.approx(getattr(expected, field), rel=1e-9, abs=1e-12)
     assert got.n == expected.n == 20
+
+
+def test_a_track_moves_the_drag_estimate_by_the_stds() -> None:
+    from services.estimate.wls import DragImpactEstimator, DragWarp, TrackFix, fuse
+    from shared.config import BallSettings, LauncherSettings
+
+    warp = DragWarp.of(BallSettings(), LauncherSettings())
+    impact_s, x_impact_m = 0.33, 0.25
+    t, x = _drag_flight(warp, impact_s=impact_s, x_impact_m=x_impact_m)
+    drag = DragImpactEstimator(warp, ttc_weighted=True)
+    # The network's TTC 30 ms late on every input, each with a 40 ms sigma.
+    for row in zip(
+        t, x, np.full_like(t, 0.01), impact_s + 0.03 - t, np.full_like(t, 0.04), strict=True
+    ):
+        assert drag.add(*row)
+    own = drag.estimate()
+    assert own.t_impact_s == pytest.approx(impact_s + 0.03, abs=1e-9)
+    # A sure track: the impact at its time, the line refitted on the clock warped to it, the
+    # x almost the track's own.
+    sure = TrackFix(as_of_s=0.12, t_impact_s=impact_s, t_std_s=1e-4, x_impact_m=0.26, x_std_m=1e-4)
+    moved = drag.estimate(sure)
+    want_s, _ = fuse(impact_s, 1e-4, own.t_impact_s, own.t_std_s)
+    assert moved.t_impact_s == pytest.approx(want_s, abs=1e-9)
+    assert abs(moved.t_impact_s - impact_s) < 1e-4
+    assert moved.x_impact_m == pytest.approx(0.26, abs=1e-3)
+    assert moved.x_std_m < own.x_std_m
+    # A track as unsure as a guess changes nothing that matters.
+    vague = dataclasses.replace(sure, t_std_s=10.0, x_std_m=10.0)
+    assert drag.estimate(vague).t_impact_s == pytest.approx(own.t_impact_s, abs=1e-4)
+    assert drag.estimate(vague).x_impact_m == pytest.approx(own.x_impact_m, abs=1e-4)
+    assert fuse(1.0, 1.0, 3.0, 1.0) == pytest.approx((2.0, 0.5**0.5))

@@ -71,6 +71,7 @@ new shot at once (the old one counted in `n_abandoned`, with no outcome of its o
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable
@@ -86,6 +87,7 @@ from services.estimate.wls import (
     EstimateError,
     ImpactEstimate,
     OnlineImpactEstimator,
+    TrackFix,
 )
 from shared.config import ConfigError, EstimateSettings, RigConfig, TriggerMode, behis_per_shot
 from shared.messages import RailTable
@@ -191,6 +193,7 @@ class TriggerPolicy(Protocol):
     @property
     def origin_s(self) -> float: ...
     def current_estimate(self) -> ImpactEstimate | None: ...
+    def on_track(self, fix: TrackFix) -> None: ...
 
 
 def _estimator(
@@ -270,6 +273,8 @@ class ShotPolicy(ABC):
         self._n_absent = 0
         self._gave_up: GiveUp | None = None
         self._estimator.reset()
+        self._track: TrackFix | None = None
+        self._last_t_s = -math.inf  # the latest accepted prediction's time (since the origin)
 
     @property
     def state(self) -> ShotState:
@@ -358,7 +363,19 @@ class ShotPolicy(ABC):
             pred.ttc_s,
             pred.sigma_ttc_s,
         )
+        if accepted:
+            self._last_t_s = pred.t_s - self._origin_s
         return self._outcome(self._after_prediction(pred, accepted=accepted))
+
+    def on_track(self, fix: TrackFix) -> None:
+        """The sensor's latest track of the open shot (times on the caller's clock, as
+        predictions'); the drag estimate fuses it while it is recent (`_usable_track`)."""
+        if self._state == "open":
+            self._track = dataclasses.replace(
+                fix,
+                as_of_s=fix.as_of_s - self._origin_s,
+                t_impact_s=fix.t_impact_s - self._origin_s,
+            )
 
     def on_tick(self, now_s: float) -> Outcome:
         """Let time pass to now_s (deadlines, timeouts): the Decision or GiveUp if one is due."""
@@ -447,13 +464,28 @@ class ShotPolicy(ABC):
         return self._origin_s
 
     def current_estimate(self) -> ImpactEstimate | None:
-        """The current estimate (times since origin_s), or None while none can be made."""
+        """The current estimate (times since origin_s), or None while none can be made; the
+        drag estimate with the sensor's track where one is usable."""
         if not self._estimator.ready:
             return None
         try:
+            track = self._usable_track()
+            if track is not None and isinstance(self._estimator, DragImpactEstimator):
+                return self._estimator.estimate(track)
             return self._estimator.estimate()
         except EstimateError:
             return None
+
+    def _usable_track(self) -> TrackFix | None:
+        """The latest track, if it saw the events up to track_max_age_s before the latest
+        prediction and its impact is still to come (a fit older than about 10 ms has lost
+        most of its gain; one whose impact is past has lost the ball)."""
+        track = self._track
+        if track is None:
+            return None
+        if track.as_of_s < self._last_t_s - self._settings.track_max_age_s:
+            return None
+        return track if track.t_impact_s > self._last_t_s else None
 
     def _commit(
         self, estimate: ImpactEstimate, now_s: float, reason: Reason, *, due_s: float | None = None

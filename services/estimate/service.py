@@ -46,11 +46,20 @@ from services.estimate.policy import (
     make_policy,
     rail_move_time,
 )
+from services.estimate.wls import TrackFix
 from shared import topology
 from shared.cli import service_arguments
 from shared.config import RigConfig
 from shared.errors import EvcatcherError
-from shared.messages import Estimate, Heartbeat, RailCommand, RailTable, ShotStart, Stamps
+from shared.messages import (
+    Estimate,
+    Heartbeat,
+    RailCommand,
+    RailTable,
+    ShotStart,
+    Stamps,
+    Track,
+)
 from shared.messages import Prediction as PredictionMessage
 from shared.runtime import ServiceRuntime, Serving, run_servings
 from shared.session import now_ns, wait_for_liveliness
@@ -159,6 +168,7 @@ class EstimateService:
         self._heartbeat_pub = runtime.publisher(topology.HEARTBEAT)
         runtime.subscribe(topology.SHOT_START, self.on_shot_start)
         runtime.subscribe(topology.PREDICTION, self.on_prediction)
+        runtime.subscribe(topology.TRACK, self.on_track)
 
     def on_shot_start(self, start: ShotStart) -> None:
         with self._lock:
@@ -198,6 +208,22 @@ class EstimateService:
                 self._reschedule()
             else:
                 self._act(outcome)
+
+    def on_track(self, message: Track) -> None:
+        with self._lock:
+            if message.shot_id != self._shot_id or message.shot_id in self._finished:
+                return  # another shot's, or one already decided
+            clock = self._clock
+            self.policy.on_track(
+                TrackFix(
+                    as_of_s=clock.seconds(message.as_of_us),
+                    t_impact_s=clock.seconds(message.t_impact_us),
+                    t_std_s=message.t_std_s,
+                    x_impact_m=message.x_impact_m,
+                    x_std_m=message.x_std_m,
+                )
+            )
+            self._reschedule()  # the deadline moves with the estimate
 
     def _due_us(self) -> int | None:
         """Under the lock: when the open shot next needs a tick (rig clock, us), or None."""

@@ -48,6 +48,7 @@ from the first accepted prediction so that rig-clock times (large t) keep their 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from dataclasses import dataclass
@@ -103,6 +104,25 @@ class ImpactEstimate:
 
 # The smallest TTC sigma a weight is taken from (s): a model's sigma floor, not a vote of 1e6.
 MIN_TTC_SIGMA_S = 0.001
+
+
+@dataclass(frozen=True, slots=True)
+class TrackFix:
+    """The sensor's track of the shot (shared/messages.py Track) in the estimator's times:
+    the fit saw the events before as_of_s; its impact time and x, with their stds."""
+
+    as_of_s: float
+    t_impact_s: float
+    t_std_s: float
+    x_impact_m: float
+    x_std_m: float
+
+
+def fuse(a: float, a_std: float, b: float, b_std: float) -> tuple[float, float]:
+    """Two estimates fused by their stds (inverse-variance weights, stds floored at 0.1 mm or
+    0.1 ms): the value and its std."""
+    wa, wb = 1 / max(a_std, 1e-4) ** 2, 1 / max(b_std, 1e-4) ** 2
+    return (a * wa + b * wb) / (wa + wb), (wa + wb) ** -0.5
 
 
 class _Moments:
@@ -600,8 +620,13 @@ class DragImpactEstimator(RefittingEstimator):
             weighted=weighted, impact_window=impact_window, ttc_weighted=ttc_weighted
         )
 
-    def estimate(self) -> ImpactEstimate:
-        """The drag-aware estimate; EstimateError if not `ready`."""
+    def estimate(self, track: TrackFix | None = None) -> ImpactEstimate:
+        """The drag-aware estimate; EstimateError if not `ready`.
+
+        With a track: its impact time and this estimate's fused by their stds, the line
+        refitted on the clock warped to that time with every prediction's TTC moved to it,
+        and the line's impact x and the track's fused by their stds (docs/perception.md).
+        """
         impact_s = self._line.estimate().t_impact_s
         refit = self._refit
         refit.reset()
@@ -609,4 +634,14 @@ class DragImpactEstimator(RefittingEstimator):
             warped = self._warp.at(t, impact_s)
             # ttc moved with the clock, so that mean(w + ttc') is still T.
             refit.add(warped, x, sigma, t + ttc - warped, sigma_ttc)
-        return refit.estimate()
+        own = refit.estimate()
+        if track is None:
+            return own
+        impact_s, _ = fuse(track.t_impact_s, track.t_std_s, own.t_impact_s, own.t_std_s)
+        refit.reset()
+        for t, x, sigma, _, sigma_ttc in self._rows:
+            warped = self._warp.at(t, impact_s)
+            refit.add(warped, x, sigma, impact_s - warped, sigma_ttc)
+        moved = refit.estimate()
+        x_m, x_std_m = fuse(track.x_impact_m, track.x_std_m, moved.x_impact_m, moved.x_std_m)
+        return dataclasses.replace(moved, x_impact_m=x_m, x_std_m=x_std_m)

@@ -12,7 +12,9 @@ time, then plays them on the wall clock as a camera would deliver them: the trig
 its time, and each BEHI as soon as its window has closed.
 
 With `[record]` set, every shot is also written into a dataset as it completes, with the
-rail's state and the judge's verdict (services/sensor/recorder.py).
+rail's state and the judge's verdict (services/sensor/recorder.py). With `[track]` enabled,
+the ball's flight is fitted to the shot's events in a process of its own and published
+after each BEHI (services/sensor/flighttrack.py).
 """
 
 from __future__ import annotations
@@ -26,8 +28,10 @@ import numpy as np
 import zenoh
 
 from services.sensor.events import Events
+from services.sensor.flighttrack import TrackStage
 from services.sensor.pipeline import BehiFrame, BehiPipeline
 from services.sensor.recorder import ShotRecorder
+from services.sensor.sim.camera import Camera
 from services.sensor.sources.base import EventSource, ShotTrigger, SourceBatch, SourceError
 from services.sensor.sources.registry import open_source
 from services.sensor.triggers.base import TriggerInput
@@ -87,6 +91,10 @@ class SensorService:
         if self.recorder is not None:
             runtime.subscribe(topology.RAIL_STATE, self.recorder.on_rail_state)
             runtime.subscribe(topology.RESULT, self.recorder.on_result)
+        self.track: TrackStage | None = None
+        if config.track.enabled:
+            camera = Camera.from_settings(config.camera, rig_seed=config.seed)
+            self.track = TrackStage(config, camera, runtime.publisher(topology.TRACK).put)
         self.error: SourceError | None = None
         self._history: deque[Events] = deque()
         self._next_shot_id = 0
@@ -110,6 +118,8 @@ class SensorService:
         stamps = Stamps(event_ns=max(frame.end_us, 0) * 1000, behi_ns=now_ns())
         self._behi_pub.put(frame.message(stamps))
         self.runtime.record_latency("event->behi", (stamps.behi_ns - stamps.event_ns) / 1e6)
+        if self.track is not None:
+            self.track.behi(frame.shot_id, frame.end_us)
 
     def _advance(self, until_us: int) -> None:
         for frame in self.pipeline.advance(until_us):
@@ -134,6 +144,8 @@ class SensorService:
         )
         if self.recorder is not None:
             self.recorder.on_trigger(trigger, shot_id)
+        if self.track is not None and self._history:
+            self.track.trigger(shot_id, trigger.t_us, np.concatenate(self._history))
         for events in self._history:
             if int(events["t_us"][-1]) >= trigger.t_us:
                 first = int(np.searchsorted(events["t_us"], trigger.t_us, side="left"))
@@ -154,6 +166,8 @@ class SensorService:
             self._open_shot(trigger, batch.until_us)
         if not triggers and self.pipeline.open:
             self.pipeline.feed(batch.events)
+            if self.track is not None:
+                self.track.feed(batch.events)
         self._advance(batch.until_us)
         if self.recorder is not None:
             self.recorder.on_events(batch.events, batch.until_us)
@@ -197,6 +211,8 @@ class SensorService:
 
     def close(self) -> None:
         self._thread.join(timeout=2.0)
+        if self.track is not None:
+            self.track.close()
         if self.recorder is not None:
             self.recorder.close()
         self.trigger.close()

@@ -64,6 +64,7 @@ from shared.config.sim import (
     MocapSettings,
     SensorRangeSettings,
 )
+from shared.config.track import TrackSettings
 
 __all__ = [
     "ONE_PROCESS_SERVICES",
@@ -112,6 +113,7 @@ __all__ = [
     "SourceSettings",
     "SourceTriggerSettings",
     "TlsSettings",
+    "TrackSettings",
     "TrainSettings",
     "TriggerMode",
     "TriggerSettings",

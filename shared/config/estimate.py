@@ -92,3 +92,9 @@ class EstimateSettings(Settings):
     # calibrated network does on what is no flight: a real recording of another camera, a
     # ball crossing the view (docs/results.md, "Refusal").
     max_x_std_m: float = Field(0.10, gt=0)
+    # The sensor's track of the ball (`[track]`, shared/messages.py Track) is fused into the
+    # drag estimate only while it saw the events up to this long before the latest
+    # prediction: its gain comes from the last tens of ms in view (docs/results.md, "The
+    # impact time from the ball's track"), and on this 2-core machine a track is 10-30 ms
+    # old when the estimate reads it.
+    track_max_age_s: float = Field(0.04, gt=0, le=1.0)

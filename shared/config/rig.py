@@ -40,6 +40,7 @@ from shared.config.sim import (
     MocapSettings,
     SensorRangeSettings,
 )
+from shared.config.track import TrackSettings
 
 
 class RigConfig(Settings):
@@ -59,6 +60,7 @@ class RigConfig(Settings):
     rail: RailSettings = RailSettings()
     infer: InferSettings = InferSettings()
     estimate: EstimateSettings = EstimateSettings()
+    track: TrackSettings = TrackSettings()
     # The tables of a kind (shared/config/base.py KindRegistry): `[actuate]` holds the
     # settings of the rail driver it names, `[source]` and `[trigger]` those of their kind.
     actuate: SerializeAsAny[ActuateSettings] = SimActuateSettings()

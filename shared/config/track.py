@@ -1,0 +1,26 @@
+"""The ball's flight tracked online in the events (the sensor's track stage) and how the
+estimate uses it (services/sensor/flighttrack.py, docs/perception.md)."""
+
+from __future__ import annotations
+
+from pydantic import Field
+
+from shared.config.base import Settings
+
+
+class TrackSettings(Settings):
+    """`[track]`: the physical flight fitted to the ball's blobs as the shot goes on.
+
+    The sensor fits gravity, drag and spin from the launcher through the calibrated camera to
+    the ball's image per 2 ms window (the fit of `dataset autolabel`, causal), and publishes
+    its impact time and x with their stds after every BEHI; the estimate fuses them with the
+    network's by their stds (drag motion model, `estimate.track_max_age_s`). Its impact time does not come from the
+    ball's blob size, which is what a sensor unlike the training ones moves.
+    """
+
+    enabled: bool = False
+    # No fit before this long after the trigger (too few windows to hold a track).
+    first_s: float = Field(0.06, ge=0.0, le=1.0)
+    # A BEHI whose fit would start this long after its end is not fitted (the stage is
+    # behind: its fit would be too old to use, `estimate.track_max_age_s`).
+    max_lag_s: float = Field(0.01, ge=0.0, le=1.0)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -553,6 +554,6 @@ def test_the_sensor_publishes_its_track_of_a_simulated_shot(tmp_path: Path) -> N
     truth = truths.items[0]
     late = tracks.items[-1]
     assert {t.shot_id for t in tracks.items} == {5}
-    assert all(b.as_of_us > a.as_of_us for a, b in zip(tracks.items, tracks.items[1:]))
+    assert all(b.as_of_us > a.as_of_us for a, b in itertools.pairwise(tracks.items))
     # The flight the track fits lands where the simulator's did, about.
     assert late.x_impact_m == pytest.approx(truth.impact_x_m, abs=0.05)

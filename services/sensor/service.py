@@ -27,7 +27,7 @@ from collections import deque
 import numpy as np
 import zenoh
 
-from services.sensor.events import Events
+from services.sensor.events import Events, empty_events
 from services.sensor.flighttrack import TrackStage
 from services.sensor.pipeline import BehiFrame, BehiPipeline
 from services.sensor.recorder import ShotRecorder
@@ -144,8 +144,9 @@ class SensorService:
         )
         if self.recorder is not None:
             self.recorder.on_trigger(trigger, shot_id)
-        if self.track is not None and self._history:
-            self.track.trigger(shot_id, trigger.t_us, np.concatenate(self._history))
+        if self.track is not None:
+            before = np.concatenate(self._history) if self._history else empty_events()
+            self.track.trigger(shot_id, trigger.t_us, before)
         for events in self._history:
             if int(events["t_us"][-1]) >= trigger.t_us:
                 first = int(np.searchsorted(events["t_us"], trigger.t_us, side="left"))

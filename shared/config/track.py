@@ -11,11 +11,14 @@ from shared.config.base import Settings
 class TrackSettings(Settings):
     """`[track]`: the physical flight fitted to the ball's blobs as the shot goes on.
 
-    The sensor fits gravity, drag and spin from the launcher through the calibrated camera to
-    the ball's image per 2 ms window (the fit of `dataset autolabel`, causal), and publishes
-    its impact time and x with their stds after every BEHI; the estimate fuses them with the
-    network's by their stds (drag motion model, `estimate.track_max_age_s`). Its impact time does not come from the
-    ball's blob size, which is what a sensor unlike the training ones moves.
+    The sensor fits gravity, drag and spin from the launcher through the calibrated camera
+    (`[camera]`, `launcher.position_m`) to the ball's image per 2 ms window (the fit of
+    `dataset autolabel`, causal), in a process of its own, and publishes its impact time and
+    x with their stds after each BEHI it reaches in time; the estimate fuses them with the
+    network's by their stds (the drag motion model; `estimate.track_max_age_s`). Its impact
+    time does not come from the ball's blob size, which is what a sensor unlike the training
+    ones moves. Off by default: on the own simulator's demo shots it loses a few mm
+    (docs/results.md, "The ball's track in the stack").
     """
 
     enabled: bool = False

@@ -374,7 +374,23 @@ def refine(
     """The least squares of fit_flight alone: the parameters (9,), their cost (`residuals`,
     robust soft-L1 with scale F_SCALE on all of them) and residuals, after at most max_nfev
     evaluations from `initial` (6 or 9 parameters)."""
-
+    if initial.shape[0] == 6:
+        initial = np.concatenate([initial, np.zeros(3)])
+    if flightkernels.solve is not None and obs.t_s.size:
+        problem = (
+            model.packed,
+            _packed_camera(camera),
+            np.column_stack([obs.t_s, obs.uv_px, obs.radius_px, obs.sigma_px]).astype(np.float64),
+            np.array([radius_rel_sigma, launch_sigma_ms, *_OBS_PRIOR, F_SCALE]),
+        )
+        x, cost, residual = flightkernels.solve(
+            np.ascontiguousarray(initial, dtype=np.float64),
+            max_nfev,
+            model.steps,
+            problem,
+            np.stack([_X_SCALE, _DIFF_STEPS]),
+        )
+        return x, float(cost), residual
     residuals_of = functools.partial(
         residuals,
         model,
@@ -388,23 +404,6 @@ def refine(
         out: FloatArray = residuals_of(theta[None])[0]
         return out
 
-    if initial.shape[0] == 6:
-        initial = np.concatenate([initial, np.zeros(3)])
-    if flightkernels.solve is not None and obs.t_s.size:
-        problem = (
-            model.packed,
-            _packed_camera(camera),
-            np.column_stack([obs.t_s, obs.uv_px, obs.radius_px, obs.sigma_px]).astype(np.float64),
-            np.array([radius_rel_sigma, launch_sigma_ms, *_OBS_PRIOR, F_SCALE]),
-        )
-        x, cost, fun = flightkernels.solve(
-            np.ascontiguousarray(initial, dtype=np.float64),
-            max_nfev,
-            model.steps,
-            problem,
-            np.stack([_X_SCALE, _DIFF_STEPS]),
-        )
-        return x, float(cost), fun
     result = least_squares(
         fun,
         initial,

@@ -267,17 +267,10 @@ class TrackModel:
 
     def position_at(self, t_s: FloatArray) -> FloatArray:
         """(K, 3) positions at times t_s (K,) (s since launch; clamped at 0)."""
-        t = np.maximum(t_s, 0.0)
-        tau = _tau(t, self.drag_per_m * float(np.linalg.norm(self.v_mps)))
-        out: FloatArray = (
-            self.p0_m + tau[:, None] * self.v_mps + 0.5 * (t * t)[:, None] * self.a_mps2
-        )
+        out: FloatArray = _track_positions(
+            self.v_mps[None], self.a_mps2[None], t_s, p0_m=self.p0_m, drag_per_m=self.drag_per_m
+        )[0]
         return out
-
-
-def _tau(t_s: FloatArray, kv: float) -> FloatArray:
-    out: FloatArray = np.log1p(kv * t_s) / kv if kv > 1e-9 else t_s.copy()
-    return out
 
 
 def solve_track(
@@ -290,40 +283,10 @@ def solve_track(
     weights (1 / distance to the camera, so that rows measure angles, not metres) come from
     the previous solve.
     """
-    rays = camera.ray_directions(uv_px)
-    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
-    base = p0_m - camera.position_m
-    t = np.maximum(t_s, 0.0)
-    speed = 10.0
-    weight = np.full(t.shape[0], 1.0 / max(float(np.linalg.norm(base)), 0.1))
-    cross = _skew(rays)  # (K, 3, 3): cross[k] @ w = d_k x w
-    rhs = -np.einsum("kij,j->ki", cross, base)
-    solution: FloatArray | None = None
-    for _ in range(4):
-        tau = _tau(t, drag_per_m * speed)
-        half_t2 = 0.5 * t * t
-        rows = np.concatenate(
-            [
-                cross * tau[:, None, None],
-                cross[:, :, 0:1] * half_t2[:, None, None],
-                cross[:, :, 2:3] * half_t2[:, None, None],
-            ],
-            axis=2,
-        )
-        w = weight[:, None, None]
-        solution, *_ = np.linalg.lstsq(
-            (rows * w).reshape(-1, 5), (rhs * w[:, :, 0]).reshape(-1), rcond=None
-        )
-        if not np.isfinite(solution).all():
-            return None
-        speed = float(np.clip(np.linalg.norm(solution[:3]), 1.0, 40.0))
-        model = _model(solution, p0_m, drag_per_m)
-        weight = 1.0 / np.maximum(
-            np.linalg.norm(model.position_at(t_s) - camera.position_m, axis=1), 0.1
-        )
-    if solution is None:
+    v, a, ok = _solve_tracks(camera, t_s[None], uv_px[None], p0_m=p0_m, drag_per_m=drag_per_m)
+    if not ok[0]:
         return None
-    return _model(solution, p0_m, drag_per_m)
+    return TrackModel(p0_m=p0_m, v_mps=v[0], a_mps2=a[0], drag_per_m=drag_per_m)
 
 
 def _solve_tracks(
@@ -331,7 +294,7 @@ def _solve_tracks(
 ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.bool_]]:
     """solve_track for H sets of K image points at once (t_s (H, K), uv_px (H, K, 2)): their
     v (H, 3), a (H, 3) and which solved (finite); each least squares by the pseudo-inverse
-    with lstsq's cutoff, so each row is solve_track's."""
+    with numpy lstsq's cutoff."""
     n_sets, k = t_s.shape
     rays = camera.ray_directions(uv_px.reshape(-1, 2))
     rays /= np.linalg.norm(rays, axis=1, keepdims=True)
@@ -385,15 +348,6 @@ def _track_positions(
     tau = np.where(kv[:, None] > 1e-9, np.log1p(safe * t) / safe, t)
     out: FloatArray = p0_m + tau[..., None] * v[:, None] + 0.5 * (t * t)[..., None] * a[:, None]
     return out
-
-
-def _model(solution: FloatArray, p0_m: FloatArray, drag_per_m: float) -> TrackModel:
-    return TrackModel(
-        p0_m=p0_m,
-        v_mps=solution[:3].copy(),
-        a_mps2=np.array([solution[3], 0.0, solution[4]]),
-        drag_per_m=drag_per_m,
-    )
 
 
 def _skew(d: FloatArray) -> FloatArray:

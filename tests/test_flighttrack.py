@@ -83,6 +83,9 @@ def test_the_online_track_converges_on_the_flight(
     assert late.windows >= autolabel.MIN_WINDOWS
     # Its stds shrink as the flight goes on.
     assert late.t_std_s < first.t_std_s
+    # Once the fitted ball has reached the rail no estimate waits for it: the fits stop.
+    assert tracks[-1].as_of_us <= tracks[-1].t_impact_us + PERIOD_US
+    assert tracks[-1].as_of_us < record.trigger_us + 40 * PERIOD_US
 
 
 def test_no_track_without_a_ball_and_a_new_trigger_starts_afresh(

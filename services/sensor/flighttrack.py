@@ -111,8 +111,8 @@ class FlightTracker:
 
     def update(self, until_us: int, *, fit: bool = True) -> Track | None:
         """The flight fitted to the windows closed by until_us; None before settings.first_s,
-        while no flight holds, with no shot open, or without `fit` (the windows' blobs are
-        found all the same)."""
+        while no flight holds, once the fitted flight has reached the rail, with no shot
+        open, or without `fit` (the windows' blobs are found all the same)."""
         shot = self._shot
         if shot is None:
             return None
@@ -121,6 +121,8 @@ class FlightTracker:
             return None
         if len(shot.blobs) < autolabel.MIN_WINDOWS:
             return None
+        if shot.fit is not None and until_us > shot.launch_us + shot.fit.impact_t_s * 1e6:
+            return None  # the ball is past the rail: no estimate waits for it any more
         span_s = (shot.done_us - shot.launch_us) * 1e-6
         flight = None
         if shot.fit is not None:

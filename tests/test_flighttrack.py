@@ -182,3 +182,17 @@ def _shifted(events: Events, offset_us: int) -> Events:
     out = events.copy()
     out["t_us"] += offset_us
     return out
+
+
+def test_the_published_stds_are_the_fits_times_std_scale(shot: tuple[Camera, ShotRecord]) -> None:
+    camera, record = shot
+    plain = _played(
+        FlightTracker(RIG, camera, RIG.track.model_copy(update={"std_scale": 1.0})), record
+    )
+    wide = _played(
+        FlightTracker(RIG, camera, RIG.track.model_copy(update={"std_scale": 3.0})), record
+    )
+    assert [t.t_impact_us for t in plain] == [t.t_impact_us for t in wide]
+    for a, b in zip(plain, wide, strict=True):
+        assert b.t_std_s == pytest.approx(min(3.0 * a.t_std_s, 10.0), rel=1e-9)
+        assert b.x_std_m == pytest.approx(min(3.0 * a.x_std_m, 10.0), rel=1e-9)

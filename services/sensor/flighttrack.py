@@ -175,7 +175,7 @@ class FlightTracker:
         shot.done_us = end_us
 
     def _message(self, shot: _Shot, fit: FitResult, until_us: int) -> Track | None:
-        sigma = autolabel.SIGMA_SCALE * fit.impact_sigma
+        sigma = self.settings.std_scale * autolabel.SIGMA_SCALE * fit.impact_sigma
         values = (fit.impact_t_s, float(fit.impact_m[0]), float(sigma[0]), float(sigma[2]))
         if not np.all(np.isfinite(values)) or abs(values[1]) > 10:
             return None

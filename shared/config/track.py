@@ -27,3 +27,10 @@ class TrackSettings(Settings):
     # A BEHI whose fit would start this long after its end is not fitted (the stage is
     # behind: its fit would be too old to use, `estimate.track_max_age_s`).
     max_lag_s: float = Field(0.01, ge=0.0, le=1.0)
+    # The stds the track publishes: its fit's (the covariance's, times autolabel.SIGMA_SCALE)
+    # times this. The fit's stds hold at one std and are too sure beyond (on the drawn-sensor
+    # validation set 95 % of its impact-time errors need 3.3 of them, on the demo's shots
+    # 2.6), and the estimate's own impact-time std is wide (100 % within two), so the fusion
+    # gave the track more weight than its tails earn; twice its stds is what the deadline
+    # runs in docs/results.md ("The ball's track in the stack") measured.
+    std_scale: float = Field(2.0, gt=0.0, le=100.0)

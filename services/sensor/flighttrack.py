@@ -270,7 +270,7 @@ def _work(
     the open shot (one with a later BEHI queued behind it is skipped: an old fit is worth
     little), until "stop"."""
     tracker = FlightTracker(rig, camera, rig.track)
-    warm_up()
+    warm_up(rig, camera)
     outbox.put(None)  # ready
     try:
         while True:
@@ -312,12 +312,15 @@ def _handle(
     return False
 
 
-def warm_up() -> None:
-    """Compile the fit's kernels (numba, cached on disk) on a small flight, so that the first
-    shot's fit does not wait for them."""
-    rig = RigConfig()
-    camera = Camera.from_settings(rig.camera, rig_seed=0)
-    model = FlightModel(rig.ball, np.asarray(rig.launcher.position_m), duration_s=0.5)
+def warm_up(rig: RigConfig, camera: Camera) -> None:
+    """Compile the fit's kernels (numba, cached on disk) on a small flight of the rig, so
+    that the first shot's fit does not wait for them."""
+    model = FlightModel(
+        rig.ball,
+        np.asarray(rig.launcher.position_m),
+        duration_s=0.5,
+        step_s=autolabel.ONLINE_STEP_S,
+    )
     truth = np.array([0.0, -10.0, 2.0, 30.0, 0.0, 0.0, 0.0, 0.0, 0.0])
     t = np.linspace(0.02, 0.2, 20)
     obs = Observations(t_s=t, uv_px=np.zeros((20, 2)), radius_px=np.ones(20), sigma_px=np.ones(20))

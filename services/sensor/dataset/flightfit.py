@@ -459,8 +459,9 @@ def fit_flight(
     impact = np.column_stack([flights.impact_m[:, 0], flights.impact_m[:, 2], flights.impact_t_s])
     grad = (impact[1:] - impact[0]) / _DIFF_STEPS[:, None]
     impact_sigma = np.sqrt(np.maximum(np.einsum("ia,ij,ja->a", grad, covariance, grad), 0.0))
-    uv, _ = predict(model, camera, theta[None], obs)
-    residual_px = np.hypot(*(uv[0] - obs.uv_px).T)
+    # The centre residuals are refine's first 2 K, over each observation's sigma.
+    residual_px = np.hypot(fun[0 : 2 * obs.t_s.size : 2], fun[1 : 2 * obs.t_s.size : 2])
+    residual_px *= obs.sigma_px
     best = Flights(
         step_s=flights.step_s,
         t0_s=flights.t0_s[:1],

@@ -175,28 +175,26 @@ def _residual_rows_nb(
     return out
 
 
-def _evaluate_nb(
+def _jacobian_nb(
     x: FloatArray,
-    jacobian: bool,
+    f: FloatArray,
     max_steps: int,
     problem: tuple[FloatArray, FloatArray, FloatArray, FloatArray],
     diff_steps: FloatArray,
-) -> tuple[FloatArray, FloatArray]:  # pragma: no cover - compiled by numba; flightfit._jacobian
-    """The residuals (R,) at x and, with `jacobian`, their forward-difference Jacobian (R, n)
-    from one evaluation of n + 1 rows (else an empty (R, 0))."""
+) -> FloatArray:  # pragma: no cover - compiled by numba; flightfit._jacobian
+    """The forward-difference Jacobian (R, n) at x of the residuals f (R,) there, from one
+    evaluation of the n stepped rows (their flights are integrated as far as x's: none
+    launches earlier)."""
     n = x.shape[0]
-    count = n + 1 if jacobian else 1
-    rows = np.empty((count, n))
-    for r in range(count):
-        rows[r] = x
-        if r > 0:
-            rows[r, r - 1] += diff_steps[r - 1]
+    rows = np.empty((n, n))
+    for j in range(n):
+        rows[j] = x
+        rows[j, j] += diff_steps[j]
     res = residual_rows(rows, max_steps, problem)
-    jac = np.empty((res.shape[1], n if jacobian else 0))
-    if jacobian:
-        for j in range(n):
-            jac[:, j] = (res[j + 1] - res[0]) / diff_steps[j]
-    return res[0].copy(), jac
+    jac = np.empty((f.shape[0], n))
+    for j in range(n):
+        jac[:, j] = (res[j] - f) / diff_steps[j]
+    return jac
 
 
 def _robust_nb(
@@ -231,7 +229,8 @@ def _solve_nb(
     cost and the residuals."""
     x_scale, diff_steps, f_scale = scales[0], scales[1], problem[3][5]
     x = x0.copy()
-    f_true, jac = evaluate(x, True, max_steps, problem, diff_steps)
+    f_true = residual_rows(x[None].copy(), max_steps, problem)[0]
+    jac = _jacobian(x, f_true, max_steps, problem, diff_steps)
     nfev = 1
     cost, f, jac = _robust(f_true, jac, f_scale)
     g = jac.T @ f
@@ -252,7 +251,7 @@ def _solve_nb(
             js = j_h @ step_h
             predicted = -(0.5 * (js @ js) + step_h @ g_h)
             x_new = x + x_scale * step_h
-            f_new, _ = evaluate(x_new, False, max_steps, problem, diff_steps)
+            f_new = residual_rows(x_new[None].copy(), max_steps, problem)[0]
             nfev += 1
             step_h_norm = np.linalg.norm(step_h)
             if not np.all(np.isfinite(f_new)):
@@ -269,8 +268,8 @@ def _solve_nb(
             alpha *= delta / delta_new
             delta = delta_new
         if actual > 0:
-            x = x_new
-            f_true, jac = evaluate(x, True, max_steps, problem, diff_steps)
+            x, f_true = x_new, f_new
+            jac = _jacobian(x, f_true, max_steps, problem, diff_steps)
             cost, f, jac = _robust(f_true, jac, f_scale)
             g = jac.T @ f
     return x, cost, f_true
@@ -346,7 +345,7 @@ _rk4 = _compiled(_rk4_into)
 integrate = _compiled(_integrate_nb)
 observe = _compiled(_observe_nb)
 residual_rows = _compiled(_residual_rows_nb)
-evaluate = _compiled(_evaluate_nb)
+_jacobian = _compiled(_jacobian_nb)
 _cost = _compiled(_cost_nb)
 _robust = _compiled(_robust_nb)
 _phi = _compiled(_phi_nb)

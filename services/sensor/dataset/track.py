@@ -333,7 +333,6 @@ def _solve_tracks(
         a = np.stack([solution[:, 3], np.zeros(n_sets), solution[:, 4]], axis=1)
         positions = _track_positions(solution[:, :3], a, t_s, p0_m=p0_m, drag_per_m=drag_per_m)
         weight = 1.0 / np.maximum(np.linalg.norm(positions - camera.position_m, axis=2), 0.1)
-    a = np.stack([solution[:, 3], np.zeros(n_sets), solution[:, 4]], axis=1)
     return solution[:, :3].copy(), a, ok
 
 

@@ -21,6 +21,7 @@ from evcatcher.evaluate import (
     label_predictions,
     predict_all,
 )
+from evcatcher.uncertainty import Coverage, percent, sigma_coverage
 from services.infer.runtime import Predictor
 from shared.config import RigConfig
 from shared.errors import EvcatcherError
@@ -47,6 +48,7 @@ class GapFigures:
     deadline_drag_mm: float
     deadline_committed: tuple[int, int]
     floor_mm: float
+    coverage: Coverage
 
 
 def parse_compare(text: str) -> tuple[str, Path]:
@@ -108,6 +110,7 @@ def gap_figures(
         deadline_drag_mm=dd_mm,
         deadline_committed=(dd_n, shots),
         floor_mm=floor_mm,
+        coverage=sigma_coverage(samples, predictions),
     )
 
 
@@ -144,6 +147,17 @@ def gap_rows(name: str, own: GapFigures, other: GapFigures, *, label: str) -> li
         f"| {name} | deadline + drag: shots committed | {committed(own.deadline_committed)} | "
         f"{committed(other.deadline_committed)} | - |"
     )
+    # Whether the sigmas still know their errors on shots unlike the ones they were
+    # calibrated on (every flight input; `-`: the model gives no TTC sigma).
+    for part, own_share, other_share in (
+        ("x", own.coverage.x, other.coverage.x),
+        ("TTC", own.coverage.ttc, other.coverage.ttc),
+    ):
+        out.append(
+            f"| {name} | sigma coverage: {part} within 1 / 2 sigma (68.3 / 95.4 % if calibrated) | "
+            f"{percent(own_share[0])} / {percent(own_share[1])} | "
+            f"{percent(other_share[0])} / {percent(other_share[1])} | - |"
+        )
     return out
 
 

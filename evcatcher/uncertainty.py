@@ -100,7 +100,8 @@ def negative_outcomes(
     )
 
 
-def _pct(share: float) -> str:
+def percent(share: float) -> str:
+    """A share as `12.3 %`; `-` when there is none (NaN)."""
     return "-" if not np.isfinite(share) else f"{100 * share:.1f} %"
 
 
@@ -110,8 +111,8 @@ def coverage_rows(name: str, samples: SampleSet, predictions: Predictions) -> li
     for label, deadline in (("all inputs", None), (f"<= {DEADLINE_S * 1e3:.0f} ms", DEADLINE_S)):
         c = sigma_coverage(samples, predictions, deadline_s=deadline)
         rows.append(
-            f"| {name} | {label} | {c.inputs} | {_pct(c.x[0])} | {_pct(c.x[1])} | "
-            f"{_pct(c.ttc[0])} | {_pct(c.ttc[1])} |"
+            f"| {name} | {label} | {c.inputs} | {percent(c.x[0])} | {percent(c.x[1])} | "
+            f"{percent(c.ttc[0])} | {percent(c.ttc[1])} |"
         )
     return rows
 
@@ -148,7 +149,7 @@ def refusal_rows(
         flagged = (
             "-"
             if presence is None
-            else _pct(float(np.mean(presence[keep] < config.estimate.min_presence)))
+            else percent(float(np.mean(presence[keep] < config.estimate.min_presence)))
         )
         cells = []
         for mode in TRIGGER_MODES:

@@ -38,7 +38,7 @@ def test_the_gap_is_the_other_sets_figure_over_the_own() -> None:
     own = gap_figures(
         base,
         samples,
-        Predictions(samples.x_m + 0.002, exact.sigma_m, exact.ttc_s + 0.01),
+        Predictions(samples.x_m + 0.002, np.full(len(samples), 0.0015), exact.ttc_s + 0.01),
         move_s=_no_move,
     )
     other = gap_figures(base, samples, off, move_s=_no_move)
@@ -51,6 +51,12 @@ def test_the_gap_is_the_other_sets_figure_over_the_own() -> None:
     bias = next(row for row in rows if "TTC bias" in row)
     assert bias.endswith("| +10.0 | +20.0 | 2.00x |")
     assert any(row.startswith("| m | hardware: shots committed") and "3/3" in row for row in rows)
+    # Sigma coverage on each set: 1.5 mm sigmas hold the own set's 2 mm errors within 2 sigma
+    # but not within 1; 1 mm ones the other set's 4 mm errors within neither. No TTC sigma: `-`.
+    x_cover = next(row for row in rows if "sigma coverage: x" in row)
+    assert x_cover.endswith("| 0.0 % / 100.0 % | 0.0 % / 0.0 % | - |")
+    ttc_cover = next(row for row in rows if "sigma coverage: TTC" in row)
+    assert ttc_cover.endswith("| - / - | - / - | - |")
 
 
 def test_eval_compare_prints_both_sets_side_by_side(

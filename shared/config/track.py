@@ -17,8 +17,9 @@ class TrackSettings(Settings):
     x with their stds after each BEHI it reaches in time; the estimate fuses them with the
     network's by their stds (the drag motion model; `estimate.track_max_age_s`). Its impact
     time does not come from the ball's blob size, which is what a sensor unlike the training
-    ones moves. Off by default: on the own simulator's demo shots it loses a few mm
-    (docs/results.md, "The ball's track in the stack").
+    ones moves. Off by default: it takes most of a core during each flight, and on a
+    2-core host the last event -> command p99 about doubles (docs/results.md, "The ball's
+    track in the stack").
     """
 
     enabled: bool = False

@@ -81,6 +81,9 @@ FIRST_S = 0.06
 # (m), its std (m); the stds autolabel's (the covariance's times SIGMA_SCALE).
 _SHOT, _T, _IMPACT, _STD, _X, _X_STD = range(6)
 _COLUMNS = 6
+# With --path, then the fitted flight's x (m) at each of the shot's input times (NaN-padded):
+# what the fit says the line through those inputs should bend by ("bent x").
+_PATH_N = 60
 
 _SHIPPED = wls.DragImpactEstimator.estimate
 _SHIPPED_CURVE = CurveImpactEstimator.estimate
@@ -93,6 +96,9 @@ STATE: dict[str, Any] = {
     "shots": None,
     "table": {},
     "lag_s": 0.0,
+    "t_std_scale": 1.0,
+    "path_times": None,
+    "x_std_scale": 1.0,
 }
 
 
@@ -117,7 +123,12 @@ def _full_fit(record, events: np.ndarray, *, rig, camera: Camera) -> FitResult |
 def _row(shot: int, t_s: float, fit: FitResult | None, latency_s: float) -> tuple[float, ...]:
     """One row of the table (the columns above); NaN where there is no fit."""
     if fit is None:
-        return (shot, t_s, *([np.nan] * (_COLUMNS - 2)))
+        return (shot, t_s, *([np.nan] * (_columns() - 2)))
+    path: tuple[float, ...] = ()
+    if STATE["path_times"] is not None:
+        times = STATE["path_times"][shot]
+        x = fit.flight.position_at(times + latency_s)[0, :, 0]
+        path = tuple(np.pad(x, (0, _PATH_N - x.size), constant_values=np.nan))
     return (
         shot,
         t_s,
@@ -125,7 +136,12 @@ def _row(shot: int, t_s: float, fit: FitResult | None, latency_s: float) -> tupl
         autolabel.SIGMA_SCALE * float(fit.impact_sigma[2]),
         float(fit.impact_m[0]),
         autolabel.SIGMA_SCALE * float(fit.impact_sigma[0]),
+        *path,
     )
+
+
+def _columns() -> int:
+    return _COLUMNS + (_PATH_N if STATE["path_times"] is not None else 0)
 
 
 def fit_table(dataset_path: Path, samples: SampleSet) -> np.ndarray:
@@ -140,7 +156,7 @@ def fit_table(dataset_path: Path, samples: SampleSet) -> np.ndarray:
             fit = _full_fit(record, events, rig=rig, camera=camera)
             rows.append(_row(shot, samples.t_s[i], fit, rig.launcher.trigger_latency_s))
         print(f"  shot {shot + 1}/{len(dataset)} fitted", file=sys.stderr, flush=True)
-    return np.array(rows, dtype=np.float64).reshape(-1, _COLUMNS)
+    return np.array(rows, dtype=np.float64).reshape(-1, _columns())
 
 
 def _carried_table(dataset_path: Path, samples: SampleSet, starts, update, what: str) -> np.ndarray:  # type: ignore[no-untyped-def]
@@ -172,7 +188,7 @@ def _carried_table(dataset_path: Path, samples: SampleSet, starts, update, what:
             rows.append(_row(shot, samples.t_s[i], fit, rig.launcher.trigger_latency_s))
         print(f"  shot {shot + 1}/{len(dataset)} fitted", file=sys.stderr, flush=True)
     _print_cost(dataset_path, what, costs_s)
-    return np.array(rows, dtype=np.float64).reshape(-1, _COLUMNS)
+    return np.array(rows, dtype=np.float64).reshape(-1, _columns())
 
 
 def _cut_context(  # type: ignore[no-untyped-def]
@@ -310,7 +326,7 @@ def fit_table_hybrid(dataset_path: Path, samples: SampleSet, period: int) -> np.
             rows.append(_row(shot, samples.t_s[i], fit, rig.launcher.trigger_latency_s))
         print(f"  shot {shot + 1}/{len(dataset)} fitted", file=sys.stderr, flush=True)
     _print_cost(dataset_path, "hybrid update", costs_s)
-    return np.array(rows, dtype=np.float64).reshape(-1, _COLUMNS)
+    return np.array(rows, dtype=np.float64).reshape(-1, _columns())
 
 
 def fit_table_particles(dataset_path: Path, samples: SampleSet, nfev: int) -> np.ndarray:
@@ -386,7 +402,8 @@ def _impact_s(t_s: float, own: wls.ImpactEstimate) -> float | None:
         return None
     impact_s = float(row[_IMPACT])
     if STATE["use"] != "track":
-        impact_s, _ = _fuse(impact_s, float(row[_STD]), own.t_impact_s, own.t_std_s)
+        t_std_s = STATE["t_std_scale"] * float(row[_STD])
+        impact_s, _ = _fuse(impact_s, t_std_s, own.t_impact_s, own.t_std_s)
     return impact_s
 
 
@@ -401,7 +418,30 @@ def _estimate(self: wls.DragImpactEstimator) -> wls.ImpactEstimate:
     for t, x, sigma, _, sigma_ttc in self._rows:
         warped = self._warp.at(t, impact_s)
         refit.add(warped, x, sigma, impact_s - warped, sigma_ttc)
-    return _with_track_x(refit.estimate(), self._rows[-1][0])
+    moved = refit.estimate()
+    if STATE["use"] == "bent x":
+        return _bent(self, moved, impact_s)
+    return _with_track_x(moved, self._rows[-1][0])
+
+
+def _bent(
+    self: wls.DragImpactEstimator, moved: wls.ImpactEstimate, impact_s: float
+) -> wls.ImpactEstimate:
+    """`moved` (the line at the fused impact time) shifted by how far the track's fitted
+    flight ends from the same line fitted through its own x at the inputs' times, with the
+    inputs' weights: the sideways bend the line cannot follow, without the fit's own x."""
+    row = _track_row(STATE["shot"], self._rows[-1][0])
+    if row is None or not np.isfinite(row[_X]):
+        return moved
+    times = STATE["path_times"][STATE["shot"]]
+    path = row[_COLUMNS : _COLUMNS + times.size]
+    refit = self._refit
+    refit.reset()
+    for t, _, sigma, _, sigma_ttc in self._rows:
+        warped = self._warp.at(t, impact_s)
+        refit.add(warped, float(np.interp(t, times, path)), sigma, impact_s - warped, sigma_ttc)
+    bend_m = float(row[_X]) - refit.estimate().x_impact_m
+    return dataclasses.replace(moved, x_impact_m=moved.x_impact_m + STATE["bend_scale"] * bend_m)
 
 
 def _with_track_x(estimate: wls.ImpactEstimate, t_s: float) -> wls.ImpactEstimate:
@@ -412,7 +452,7 @@ def _with_track_x(estimate: wls.ImpactEstimate, t_s: float) -> wls.ImpactEstimat
     row = _track_row(STATE["shot"], t_s)
     if row is None or not np.isfinite(row[_X]):
         return estimate
-    x_m, std_m = float(row[_X]), max(float(row[_X_STD]), 1e-4)
+    x_m, std_m = float(row[_X]), max(STATE["x_std_scale"] * float(row[_X_STD]), 1e-4)
     if STATE["use"] == "fused x":
         x_m, std_m = _fuse(x_m, std_m, estimate.x_impact_m, estimate.x_std_m)
     return dataclasses.replace(estimate, x_impact_m=x_m, x_std_m=std_m)
@@ -535,6 +575,25 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--model", type=Path, default=Path("models/behi.pt"))
     parser.add_argument("--gate", choices=("none", "past", "std"), default="past")
     parser.add_argument(
+        "--path",
+        action="store_true",
+        help="also store each fit's x at the shot's input times (cached as SAMPLES.track-...-path.npy)"
+        " and replay the line bent by the fit's sideways curve ('fused T, bent x')",
+    )
+    parser.add_argument("--bend-scale", type=float, default=1.0, help="the bend times this")
+    parser.add_argument(
+        "--t-std-scale",
+        type=float,
+        default=1.0,
+        help="the track's impact-time std times this where it is fused (track.std_scale)",
+    )
+    parser.add_argument(
+        "--x-std-scale",
+        type=float,
+        default=1.0,
+        help="the track's impact-x std times this where it is fused (track.std_scale)",
+    )
+    parser.add_argument(
         "--radius-sigma",
         type=float,
         default=autolabel.RADIUS_REL_SIGMA,
@@ -641,6 +700,7 @@ def main() -> int:
     suffix += f"-h{args.hybrid}" if args.hybrid else ""
     suffix += f"-fresh{args.fresh}" if args.fresh is not None else ""
     suffix += "-nop" if args.no_previous else ""
+    suffix += "-path" if args.path else ""
     if args.spins is not None:
         autolabel.STARTING_SPINS = autolabel.STARTING_SPINS[: args.spins]
         suffix += f"-s{args.spins}"
@@ -651,6 +711,8 @@ def main() -> int:
     wls.DragImpactEstimator.estimate = _estimate  # type: ignore[method-assign]
     CurveImpactEstimator.estimate = _curve_estimate  # type: ignore[method-assign]
     STATE["estimate"] = {"motion_model": args.motion_model}
+    STATE["t_std_scale"], STATE["x_std_scale"] = args.t_std_scale, args.x_std_scale
+    STATE["bend_scale"] = args.bend_scale
     if args.curve_accel_std is not None:
         STATE["estimate"]["curve_accel_std_mps2"] = args.curve_accel_std
     replay.replay_shot = _replay_shot
@@ -658,9 +720,13 @@ def main() -> int:
         cache = samples_path.with_suffix(f".track{suffix}.npy")
         try:
             samples = load_sampleset(samples_path).flights()
+            if args.path:
+                STATE["path_times"] = {
+                    int(shot): samples.t_s[samples.shot == shot] for shot in np.unique(samples.shot)
+                }
             table = np.load(cache) if cache.exists() else None
             # A cache of another layout (an older script's) is refitted.
-            if table is None or table.shape[1] != _COLUMNS:
+            if table is None or table.shape[1] != _columns():
                 table = _fitted(args, dataset_path, samples)
                 np.save(cache, table)
         except EvcatcherError as error:
@@ -686,6 +752,7 @@ def main() -> int:
                     ("labels' x + fused", true_x, "fused"),
                     ("fused T, track's x", predictions, "track x"),
                     ("fused T, fused x", predictions, "fused x"),
+                    *([("fused T, bent x", predictions, "bent x")] if args.path else []),
                 )
             ]
             print(f"  {mode}: " + ", ".join(cells), flush=True)

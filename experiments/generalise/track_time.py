@@ -38,6 +38,14 @@ input one least squares from the latest available; cached as SAMPLES.track-hPERI
 
 --lag-ms L: each estimate uses the fit of the input L ms before it (a fit that takes L ms).
 
+--t-std-scale A, --x-std-scale B: the track's impact-time and impact-x stds times A and B
+where they are fused (the stack's one `track.std_scale` scales both).
+
+--path [--bend-scale C]: each fit's x is also kept at every input time of its shot (cached
+as SAMPLES.track-...-path.npy), and a last column "fused T, bent x": the line at the fused
+time shifted (times C) by how far the fit's impact x lies from the same line fitted through
+the fit's own x at the inputs' times: the fit's sideways curve alone on the network's x.
+
 --gate: which fits the replay may use: all (none), those whose impact is not already past
 (past, the default), those also within autolabel's poor-fit limit of 30 ms (3 sigma) (std).
 

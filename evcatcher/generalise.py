@@ -33,6 +33,9 @@ BIAS_SPAN_S = (0.100, DEADLINE_S)
 # The net catches a ball whose centre is within this of the rail's target in x (m): half the
 # net's width (0.24 m) less the ball's radius (services/actuate/judge.py).
 _CATCH_MM = 100.0
+# A TTC bias within this (ms) of zero counts as held where the sensor changes: the bound the
+# generalisation work holds every sensor range end to (docs/results.md, "Generalisation").
+BIAS_BOUND_MS = 15.0
 
 
 @dataclass(frozen=True)
@@ -161,6 +164,20 @@ def gap_rows(name: str, own: GapFigures, other: GapFigures, *, label: str) -> li
     return out
 
 
+def bias_summary(name: str, biases_ms: list[float]) -> str:
+    """One line: a model's TTC bias over its own set and every compared one (NaN: a set
+    with no inputs in the span, left out)."""
+    held = [b for b in biases_ms if np.isfinite(b)]
+    if not held:
+        return f"- {name}: no set has inputs at 100-160 ms"
+    lo, hi = min(held), max(held)
+    within = sum(abs(b) <= BIAS_BOUND_MS for b in held)
+    return (
+        f"- {name}: {lo:+.1f} .. {hi:+.1f} ms (spread {hi - lo:.1f} ms), {within} of"
+        f" {len(held)} sets within +-{BIAS_BOUND_MS:.0f} ms"
+    )
+
+
 def gap_table(rows: list[str], *, own_label: str, labels: list[str]) -> list[str]:
     """The report section around the rows of every model and compared set."""
     return [
@@ -188,6 +205,7 @@ class GapReport:
             (name, path, load_sampleset(path)) for name, path in map(parse_compare, compare)
         ]
         self.rows: list[str] = []
+        self.summaries: list[str] = []
 
     def add(
         self,
@@ -203,16 +221,25 @@ class GapReport:
         if not self.sets:
             return
         own = gap_figures(base, samples, predictions, move_s=move_s)
+        biases = [own.ttc_bias_ms]
         for label, _, other in self.sets:
             theirs = gap_figures(base, other, predict_all(predictor, other), move_s=move_s)
             self.rows += gap_rows(f"{name}, {label}", own, theirs, label=label)
+            biases.append(theirs.ttc_bias_ms)
+        self.summaries.append(bias_summary(name, biases))
 
     def table(self, own_paths: list[Path]) -> list[str]:
         """The report section (none without --compare)."""
         if not self.sets:
             return []
-        return gap_table(
-            self.rows,
-            own_label=", ".join(path.name for path in own_paths),
-            labels=[f"{label} ({path.name})" for label, path, _ in self.sets],
-        )
+        return [
+            *gap_table(
+                self.rows,
+                own_label=", ".join(path.name for path in own_paths),
+                labels=[f"{label} ({path.name})" for label, path, _ in self.sets],
+            ),
+            "TTC bias at 100-160 ms after the trigger over the own set and every compared one:",
+            "",
+            *self.summaries,
+            "",
+        ]

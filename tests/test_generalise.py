@@ -9,7 +9,13 @@ import pytest
 
 from evcatcher.cli import main as cli_main
 from evcatcher.evaluate import Predictions
-from evcatcher.generalise import gap_figures, gap_rows, parse_compare, ttc_bias_ms
+from evcatcher.generalise import (
+    bias_summary,
+    gap_figures,
+    gap_rows,
+    parse_compare,
+    ttc_bias_ms,
+)
 from shared.config import load_config
 from shared.errors import EvcatcherError
 from shared.sampleset import save_sampleset
@@ -28,6 +34,12 @@ def test_ttc_bias_reads_the_signed_error_of_the_late_inputs_only() -> None:
     ttc[~late] += 0.3  # other inputs do not count
     predictions = Predictions(samples.x_m.copy(), np.full(len(samples), 0.001), ttc)
     assert ttc_bias_ms(samples, predictions) == pytest.approx(-50.0)
+
+
+def test_the_bias_summary_spans_every_set_and_counts_those_within_the_bound() -> None:
+    line = bias_summary("m", [3.2, -27.0, 19.2, -15.0, float("nan")])
+    assert line == "- m: -27.0 .. +19.2 ms (spread 46.2 ms), 2 of 4 sets within +-15 ms"
+    assert bias_summary("m", [float("nan")]) == "- m: no set has inputs at 100-160 ms"
 
 
 def test_the_gap_is_the_other_sets_figure_over_the_own() -> None:
@@ -75,6 +87,14 @@ def test_eval_compare_prints_both_sets_side_by_side(
     # The own set compared with itself: every figure the same, every gap 1.
     assert len(gaps) >= 5
     assert all(row.endswith("| 1.00x |") for row in gaps)
+    # The own set and the one compared: the same bias twice.
+    lines = report.splitlines()
+    heading = lines.index(
+        "TTC bias at 100-160 ms after the trigger over the own set and every compared one:"
+    )
+    summary = lines[heading + 2]
+    assert "(spread 0.0 ms)" in summary
+    assert summary.endswith("of 2 sets within +-15 ms")
     capsys.readouterr()
     assert cli_main([*argv, "--compare", str(samples)]) == 2
     assert "--compare must be NAME=SAMPLES.npz" in capsys.readouterr().err

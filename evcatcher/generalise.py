@@ -16,6 +16,7 @@ import numpy as np
 
 from evcatcher.evaluate import (
     DEADLINE_S,
+    Metrics,
     Predictions,
     evaluate,
     label_predictions,
@@ -83,25 +84,24 @@ def gap_figures(
 ) -> GapFigures:
     """The figures of the gap table for one model's predictions on one sample set."""
 
-    def run(mode: str, model: str | None, chosen: Predictions) -> tuple[float, int, float]:
+    def replayed(mode: str, chosen: Predictions, model: str | None = None) -> Metrics:
         update: dict[str, object] = {"mode": mode}
         if model is not None:
             update["motion_model"] = model
         config = base.model_copy(update={"estimate": base.estimate.model_copy(update=update)})
-        errors = evaluate(config, samples, chosen, rail_move_s=move_s).impact_mm
+        return evaluate(config, samples, chosen, rail_move_s=move_s)
+
+    def impact(metrics: Metrics) -> tuple[float, int, float]:
+        errors = metrics.impact_mm
         if errors.size == 0:
             return float("nan"), 0, float("nan")
         return float(errors.mean()), int(errors.size), float(np.mean(errors <= _CATCH_MM))
 
-    hw_mm, hw_n, hw_within = run("hardware", None, predictions)
-    dd_mm, dd_n, _ = run("deadline", "drag", predictions)
-    floor_mm, _, _ = run("deadline", "drag", label_predictions(samples))
-    early = evaluate(
-        base.model_copy(update={"estimate": base.estimate.model_copy(update={"mode": "hardware"})}),
-        samples,
-        predictions,
-        rail_move_s=move_s,
-    )
+    # The hardware replay gives the per-input figures too (its inputs up to DEADLINE_S).
+    early = replayed("hardware", predictions)
+    hw_mm, hw_n, hw_within = impact(early)
+    dd_mm, dd_n, _ = impact(replayed("deadline", predictions, "drag"))
+    floor_mm, _, _ = impact(replayed("deadline", label_predictions(samples), "drag"))
     shots = int(samples.impact_x_m.shape[0])
     return GapFigures(
         ball_mm=float(early.ball_mm.mean()),

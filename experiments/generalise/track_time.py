@@ -396,12 +396,6 @@ def _track_row(shot: int, t_s: float) -> np.ndarray | None:
     return row
 
 
-def _fuse(a: float, a_std: float, b: float, b_std: float) -> tuple[float, float]:
-    """Two estimates fused by their stds (inverse-variance weights): the value and its std."""
-    wa, wb = 1 / max(a_std, 1e-4) ** 2, 1 / max(b_std, 1e-4) ** 2
-    return (a * wa + b * wb) / (wa + wb), (wa + wb) ** -0.5
-
-
 def _impact_s(t_s: float, own: wls.ImpactEstimate) -> float | None:
     """The impact time to use at t_s instead of the network's (`own`'s): the track's, or the
     track's and the network's fused by their stds; None where the network's stands."""
@@ -411,7 +405,7 @@ def _impact_s(t_s: float, own: wls.ImpactEstimate) -> float | None:
     impact_s = float(row[_IMPACT])
     if STATE["use"] != "track":
         t_std_s = STATE["t_std_scale"] * float(row[_STD])
-        impact_s, _ = _fuse(impact_s, t_std_s, own.t_impact_s, own.t_std_s)
+        impact_s, _ = wls.fuse(impact_s, t_std_s, own.t_impact_s, own.t_std_s)
     return impact_s
 
 
@@ -462,7 +456,7 @@ def _with_track_x(estimate: wls.ImpactEstimate, t_s: float) -> wls.ImpactEstimat
         return estimate
     x_m, std_m = float(row[_X]), max(STATE["x_std_scale"] * float(row[_X_STD]), 1e-4)
     if STATE["use"] == "fused x":
-        x_m, std_m = _fuse(x_m, std_m, estimate.x_impact_m, estimate.x_std_m)
+        x_m, std_m = wls.fuse(x_m, std_m, estimate.x_impact_m, estimate.x_std_m)
     return dataclasses.replace(estimate, x_impact_m=x_m, x_std_m=std_m)
 
 

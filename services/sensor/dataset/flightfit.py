@@ -361,6 +361,24 @@ def _jacobian(
     return r[0], ((r[1:] - r[0]) / _DIFF_STEPS[:, None]).T
 
 
+def _residuals_of(
+    model: FlightModel,
+    camera: Camera,
+    obs: Observations,
+    launch_sigma_ms: float,
+    radius_rel_sigma: float,
+) -> Callable[[FloatArray], FloatArray]:
+    """`residuals` of parameter rows for one fit's flight, camera, observations and priors."""
+    return functools.partial(
+        residuals,
+        model,
+        camera,
+        obs,
+        launch_sigma_ms=launch_sigma_ms,
+        radius_rel_sigma=radius_rel_sigma,
+    )
+
+
 def refine(
     model: FlightModel,
     camera: Camera,
@@ -391,14 +409,7 @@ def refine(
             np.stack([_X_SCALE, _DIFF_STEPS]),
         )
         return x, float(cost), residual
-    residuals_of = functools.partial(
-        residuals,
-        model,
-        camera,
-        obs,
-        launch_sigma_ms=launch_sigma_ms,
-        radius_rel_sigma=radius_rel_sigma,
-    )
+    residuals_of = _residuals_of(model, camera, obs, launch_sigma_ms, radius_rel_sigma)
 
     def fun(theta: FloatArray) -> FloatArray:
         out: FloatArray = residuals_of(theta[None])[0]
@@ -428,14 +439,7 @@ def fit_flight(
 ) -> FitResult:
     """Least-squares flight through the observations (`refine`), with its covariance, impact
     and the impact's standard errors."""
-    residuals_of = functools.partial(
-        residuals,
-        model,
-        camera,
-        obs,
-        launch_sigma_ms=launch_sigma_ms,
-        radius_rel_sigma=radius_rel_sigma,
-    )
+    residuals_of = _residuals_of(model, camera, obs, launch_sigma_ms, radius_rel_sigma)
     theta, cost, fun = refine(
         model,
         camera,

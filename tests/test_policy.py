@@ -21,6 +21,7 @@ from services.estimate.policy import (
     Prediction,
     TriggerPolicy,
     make_policy,
+    soonest_impact_s,
 )
 from services.estimate.wls import estimate_impact
 from shared.config import TRIGGER_MODES, ConfigError, EstimateSettings, TriggerMode, parse_config
@@ -226,6 +227,52 @@ def test_no_mode_commits_an_impact_already_past(mode: TriggerMode) -> None:
     assert len(committed) == 1
     assert committed[0].t_impact_s <= committed[0].commit_time_s
     assert policy.n_past == 0
+
+
+@pytest.mark.parametrize("mode", TRIGGER_MODES)
+def test_no_mode_commits_an_impact_sooner_than_the_fastest_flight(mode: TriggerMode) -> None:
+    # What a real camera's still scene gave just after a trigger: a ball read near the rail,
+    # its impact due 140 ms after the launch, where a ball at twice the launcher's top speed
+    # (26 m/s, under drag) needs 159 ms to fly the 3.4 m. Every mode holds with the reason;
+    # the same stream due at 180 ms commits, and so does it in a shot that a prediction
+    # opened (no trigger: its origin need not be the launch).
+    config = parse_config({"estimate": {"mode": mode}})
+    soonest = soonest_impact_s(config)
+    assert soonest == pytest.approx(0.159, abs=0.001)
+
+    def due(impact_s: float) -> list[Prediction]:
+        stream = _stream(30, sigma_m=0.005, seed=5)
+        return [dataclasses.replace(p, ttc_s=impact_s - (p.t_s - TRIGGER_S)) for p in stream]
+
+    policy = make_policy(config, rail_move_s=_rail_move_s)
+    ends = _run_out(policy, due(0.14))
+    # (The modes a prediction opens open a new shot on the next prediction, with no trigger;
+    # the service drops the rest of a shot it gave up.)
+    first = ends[0]
+    assert isinstance(first, GiveUp)
+    assert not first.no_ball
+    assert re.fullmatch(
+        r"estimate too soon: its impact 140 ms after the trigger is sooner than the fastest "
+        r"flight reaches the rail \(159 ms\)",
+        first.reason,
+    ), first.reason
+    assert policy.n_too_soon >= 1
+    assert policy.n_past == 0
+    policy = make_policy(config, rail_move_s=_rail_move_s)
+    committed = [o for o in _run_out(policy, due(0.18)) if isinstance(o, Decision)]
+    assert len(committed) == 1
+    assert committed[0].t_impact_s == pytest.approx(TRIGGER_S + 0.18, abs=0.01)
+    assert policy.n_too_soon == 0
+    # A faster launcher moves the bound: at 20 m/s (x 2) it is 103 ms.
+    fast = parse_config({"estimate": {"mode": mode}, "launcher": {"speed_max_mps": 20.0}})
+    assert soonest_impact_s(fast) == pytest.approx(0.103, abs=0.001)
+    policy = make_policy(fast, rail_move_s=_rail_move_s)
+    assert len([o for o in _run_out(policy, due(0.14)) if isinstance(o, Decision)]) == 1
+    if mode != "hardware":  # the hardware mode needs its trigger
+        policy = make_policy(config, rail_move_s=_rail_move_s)
+        decisions = _feed(policy, due(0.14))
+        assert len(decisions) == 1
+        assert policy.n_too_soon == 0
 
 
 def test_network_ttc_commits_at_first_short_ttc() -> None:

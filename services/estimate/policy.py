@@ -50,7 +50,9 @@ way (counted in `n_uncertain`): predictions that disagree by more than the net a
 not an estimate; so is one whose impact is not after the commit (counted
 in `n_past`, unless `drop_late_decisions` is off): no move catches a ball that is already
 there, and what makes such estimates is an input that is not an incoming ball (a still scene
-read as a ball at the rail).
+read as a ball at the rail). Nor, in a shot a trigger opened, one whose impact comes sooner
+after the trigger than the fastest flight the rig's launcher can fire reaches the rail
+(`soonest_impact_s`, counted in `n_too_soon`; off with `drop_late_decisions` too).
 
 A prediction whose `presence` (the network's probability that it sees an incoming ball) is
 below `min_presence` is taken but left out of the estimate. A shot where half or more of the
@@ -242,6 +244,7 @@ class ShotPolicy(ABC):
         reach: RailReach | None,
         warp: DragWarp | None,
         rail_move_s: Callable[[float], float] | None,
+        soonest_impact_s: float = 0.0,
     ) -> Self:
         """The mode's policy for this rig (what `make_policy` calls through the registry)."""
 
@@ -251,15 +254,18 @@ class ShotPolicy(ABC):
         *,
         reach: RailReach | None = None,
         warp: DragWarp | None = None,
+        soonest_impact_s: float = 0.0,
     ) -> None:
         self._settings = settings
         self._reach = reach
+        self._soonest_impact_s = soonest_impact_s
         self._estimator = _estimator(settings, warp)
         self._n_ignored = 0
         self._n_abandoned = 0
         self._n_out_of_reach = 0
         self._n_uncertain = 0
         self._n_past = 0
+        self._n_too_soon = 0
         self._n_no_ball = 0
         self.reset()
 
@@ -267,6 +273,8 @@ class ShotPolicy(ABC):
         """Forget the current shot; the next trigger (or prediction) opens a new one."""
         self._state: ShotState = "idle"
         self._origin_s = 0.0
+        # Whether a trigger (the launch) opened the shot, so that its origin is the launch.
+        self._triggered = False
         # When the open shot's latest input (its trigger or a prediction) reached the caller.
         self._last_input_s = 0.0
         self._n_received = 0
@@ -311,6 +319,12 @@ class ShotPolicy(ABC):
         return self._n_past
 
     @property
+    def n_too_soon(self) -> int:
+        """Decisions refused because the estimated impact came sooner after the trigger than
+        the fastest flight reaches the rail (`soonest_impact_s`)."""
+        return self._n_too_soon
+
+    @property
     def n_no_ball(self) -> int:
         """Shots given up because their predictions showed no incoming ball."""
         return self._n_no_ball
@@ -338,6 +352,7 @@ class ShotPolicy(ABC):
             self._n_abandoned += 1
         self.reset()
         self._open(t_s, t_s if received_s is None else received_s)
+        self._triggered = True
 
     def on_prediction(self, pred: PredictionLike, *, received_s: float | None = None) -> Outcome:
         """Take one prediction (it reached the caller at received_s, default its t_s): the
@@ -515,6 +530,18 @@ class ShotPolicy(ABC):
                 "the commit, no move can catch it"
             )
             return None
+        soon = self._triggered and not estimate.t_impact_s >= self._soonest_impact_s
+        if self._settings.drop_late_decisions and soon:
+            # No ball flies from the launcher to the rail that fast: what reads so is an
+            # input that is not this launch's ball (a real camera's still scene read as a
+            # ball near the rail just after a trigger; docs/results.md, "Refusal").
+            self._n_too_soon += 1
+            self._abandon(
+                f"estimate too soon: its impact {estimate.t_impact_s * 1e3:.0f} ms after the "
+                f"trigger is sooner than the fastest flight reaches the rail "
+                f"({self._soonest_impact_s * 1e3:.0f} ms)"
+            )
+            return None
         x_m = target_m = estimate.x_impact_m
         if self._reach is not None:
             # Beyond the net's reach the ball cannot be caught and the predictions are
@@ -557,6 +584,7 @@ class HardwarePolicy(ShotPolicy):
         behi_count: int,
         reach: RailReach | None = None,
         warp: DragWarp | None = None,
+        soonest_impact_s: float = 0.0,
     ) -> None:
         if behi_count < 2:
             raise ConfigError(
@@ -564,7 +592,7 @@ class HardwarePolicy(ShotPolicy):
                 "BEHIs per shot to fit the ball's line"
             )
         self._behi_count = behi_count
-        super().__init__(settings, reach=reach, warp=warp)
+        super().__init__(settings, reach=reach, warp=warp, soonest_impact_s=soonest_impact_s)
 
     @classmethod
     def for_rig(
@@ -574,9 +602,16 @@ class HardwarePolicy(ShotPolicy):
         reach: RailReach | None,
         warp: DragWarp | None,
         rail_move_s: Callable[[float], float] | None,
+        soonest_impact_s: float = 0.0,
     ) -> Self:
         behis = behis_per_shot("hardware", config.behi)
-        return cls(config.estimate, behi_count=behis, reach=reach, warp=warp)
+        return cls(
+            config.estimate,
+            behi_count=behis,
+            reach=reach,
+            warp=warp,
+            soonest_impact_s=soonest_impact_s,
+        )
 
     def _after_prediction(self, pred: PredictionLike, *, accepted: bool) -> Decision | None:
         # The batch is complete with its last BEHI, even if infer dropped one before it
@@ -601,8 +636,9 @@ class NetworkTtcPolicy(ShotPolicy):
         reach: RailReach | None,
         warp: DragWarp | None,
         rail_move_s: Callable[[float], float] | None,
+        soonest_impact_s: float = 0.0,
     ) -> Self:
-        return cls(config.estimate, reach=reach, warp=warp)
+        return cls(config.estimate, reach=reach, warp=warp, soonest_impact_s=soonest_impact_s)
 
     def _after_prediction(self, pred: PredictionLike, *, accepted: bool) -> Decision | None:
         if not accepted or pred.ttc_s > self._settings.ttc_commit_s:
@@ -636,10 +672,11 @@ class ConfidencePolicy(ShotPolicy):
         reach: RailReach | None = None,
         warp: DragWarp | None = None,
         period_s: float | None = None,
+        soonest_impact_s: float = 0.0,
     ) -> None:
         self._rail_move_s = rail_move_s
         self._period_s = period_s
-        super().__init__(settings, reach=reach, warp=warp)
+        super().__init__(settings, reach=reach, warp=warp, soonest_impact_s=soonest_impact_s)
 
     @classmethod
     def for_rig(
@@ -649,6 +686,7 @@ class ConfidencePolicy(ShotPolicy):
         reach: RailReach | None,
         warp: DragWarp | None,
         rail_move_s: Callable[[float], float] | None,
+        soonest_impact_s: float = 0.0,
     ) -> Self:
         if rail_move_s is None:
             raise TypeError(
@@ -660,6 +698,7 @@ class ConfidencePolicy(ShotPolicy):
             reach=reach,
             warp=warp,
             period_s=config.behi.period_s,
+            soonest_impact_s=soonest_impact_s,
         )
 
     def reset(self) -> None:
@@ -776,4 +815,17 @@ def make_policy(
         else None
     )
     policy = TRIGGER_POLICIES[settings.mode]
-    return policy.for_rig(config, reach=reach, warp=warp, rail_move_s=rail_move_s)
+    return policy.for_rig(
+        config,
+        reach=reach,
+        warp=warp,
+        rail_move_s=rail_move_s,
+        soonest_impact_s=soonest_impact_s(config),
+    )
+
+
+def soonest_impact_s(config: RigConfig) -> float:
+    """The soonest a ball can reach the rail plane after the trigger: its flight under drag
+    (`DragWarp.flight_s`) at `estimate.soonest_speed_factor` times the launcher's top speed."""
+    speed_mps = config.estimate.soonest_speed_factor * config.launcher.speed_max_mps
+    return DragWarp.of(config.ball, config.launcher).flight_s(speed_mps)

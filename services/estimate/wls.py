@@ -528,6 +528,14 @@ class DragWarp:
         k = ball.air_density_kgpm3 * ball.drag_coefficient * area_m2 / (2 * ball.mass_kg)
         return cls(drag_per_m=k, distance_m=launcher.position_m[1])
 
+    def flight_s(self, speed_mps: float) -> float:
+        """The time T a ball launched at speed_mps takes to fly distance_m:
+        (e^(kY) - 1) / (k v0), Y / v0 without drag."""
+        ky = self.drag_per_m * self.distance_m
+        if ky <= 0:
+            return self.distance_m / speed_mps
+        return math.expm1(ky) / (self.drag_per_m * speed_mps)
+
     def warp(self, tau_s: npt.NDArray[np.float64], impact_s: float) -> npt.NDArray[np.float64]:
         """w(tau) for times tau_s (shape (N,), s since the launch) and the impact time T."""
         ky = self.drag_per_m * self.distance_m

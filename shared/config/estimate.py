@@ -75,8 +75,9 @@ class EstimateSettings(Settings):
     # The heartbeat the actuator's watchdog waits for (actuate.watchdog_s): this often.
     heartbeat_period_s: float = Field(0.1, gt=0, le=10.0)
     # No mode commits an estimate whose impact is not after the commit ("estimate past"):
-    # the move could only leave the rail off-centre for the next shot. Off only for
-    # benchmarks with untrained models.
+    # the move could only leave the rail off-centre for the next shot; nor one due sooner
+    # than soonest_speed_factor allows ("estimate too soon"). Off only for benchmarks with
+    # untrained models.
     drop_late_decisions: bool = True
     # A prediction whose ball-present probability is below this is no flight (nothing, a
     # still or noisy scene, a ball crossing the view): the policy leaves it out, and a shot
@@ -92,6 +93,13 @@ class EstimateSettings(Settings):
     # calibrated network does on what is no flight: a real recording of another camera, a
     # ball crossing the view (docs/results.md, "Refusal").
     max_x_std_m: float = Field(0.10, gt=0)
+    # No mode commits an estimate whose impact comes sooner after the trigger than a ball
+    # launched at this many times launcher.speed_max_mps reaches the rail under drag
+    # ("estimate too soon"; 2: 0.159 s at the default 13 m/s, 0.103 s at 20). Faster than
+    # that no launcher of the rig shoots; what reads so is an input that is not the launch's
+    # ball (a real camera's still scene read as a ball near the rail just after a trigger,
+    # docs/results.md, "Refusal"). Shots that a prediction opens (no trigger) are not held.
+    soonest_speed_factor: float = Field(2.0, ge=1.0)
     # The sensor's track of the ball (`[track]`, shared/messages.py Track) is fused into the
     # drag estimate only while it saw the events up to this long before the latest
     # prediction: its gain comes from the last tens of ms in view (docs/results.md, "The

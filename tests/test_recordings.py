@@ -61,13 +61,14 @@ def test_real_prophesee_and_event_stream_files_are_read() -> None:
     gen3 = read_recording(sample(EVT2))
     # The README's figures: a Gen3 sensor, 640x480, 96 ms, about 521 k events.
     assert gen3.format == "Prophesee EVT 2.0"
-    assert (gen3.width_px, gen3.height_px, gen3.size_from) == (640, 480, "events")
+    # No geometry line: the size of the sensor its plugin name (hal_plugin_gen3_fx3) names.
+    assert (gen3.width_px, gen3.height_px, gen3.size_from) == (640, 480, "plugin")
     assert gen3.events.shape[0] == 521_252
     span_us = int(gen3.events["t_us"][-1]) - int(gen3.events["t_us"][0])
     assert 95_000 < span_us < 97_000
     evt3 = read_recording(sample(EVT3))
     assert evt3.format == "Prophesee EVT 3.0"
-    assert (evt3.width_px, evt3.height_px) == (1280, 720)  # a Gen4.1 sensor
+    assert (evt3.width_px, evt3.height_px, evt3.size_from) == (1280, 720, "plugin")  # Gen4.1
     assert evt3.events.shape[0] == 219_596
     es = read_recording(sample(ES))
     assert (es.format, es.width_px, es.height_px, es.size_from) == (
@@ -81,7 +82,7 @@ def test_real_prophesee_and_event_stream_files_are_read() -> None:
         on = float(recording.events["p"].mean())
         assert 0.0 < on < 1.0  # both polarities decoded
         assert np.all(np.diff(recording.events["t_us"]) >= 0)
-    assert "640x480 px (from the events), 521252 events over 95.9 ms" in gen3.describe()
+    assert "640x480 px (from its plugin name), 521252 events over 95.9 ms" in gen3.describe()
 
 
 def test_a_stated_size_is_used_and_a_wrong_one_refused() -> None:
@@ -92,6 +93,50 @@ def test_a_stated_size_is_used_and_a_wrong_one_refused() -> None:
         match=r"prophesee-gen3-evt2\.raw is not a readable Prophesee EVT 2\.0 file: .*overflow",
     ):
         read_recording(sample(EVT2), size_px=(320, 240))
+
+
+def _with_header(tmp_path: Path, plugin: bytes | None, *, body_bytes: int) -> Path:
+    """The EVT 2.0 sample's header with its plugin line replaced (None: dropped) and the
+    first body_bytes of its events (whole 4-byte words)."""
+    data = sample(EVT2).read_bytes()
+    lines, rest = [], data
+    while rest.startswith(b"%"):
+        line, rest = rest.split(b"\n", 1)
+        lines.append(line)
+    header = [
+        line if not line.startswith(b"% plugin_name") else b"% plugin_name " + plugin
+        for line in lines
+        if plugin is not None or not line.startswith(b"% plugin_name")
+    ]
+    path = tmp_path / f"{(plugin or b'none').decode()}.raw"
+    path.write_bytes(b"\n".join(header) + b"\n" + rest[: body_bytes // 4 * 4])
+    return path
+
+
+def test_a_prophesee_file_without_geometry_takes_its_plugins_sensor_size(tmp_path: Path) -> None:
+    # A short recording's events do not reach the sensor's edges: the extent would be short.
+    short = _with_header(tmp_path, b"hal_plugin_gen3_fx3", body_bytes=100_000)
+    without = _with_header(tmp_path, None, body_bytes=100_000)
+    by_events = read_recording(without)
+    assert by_events.size_from == "events"
+    assert by_events.width_px < 640 or by_events.height_px < 480
+    recording = read_recording(short)
+    assert (recording.width_px, recording.height_px, recording.size_from) == (640, 480, "plugin")
+    assert recording.events.shape == by_events.events.shape
+    # An HD plugin's name gives 1280x720 to the same VGA events; the setting comes first.
+    hd = read_recording(_with_header(tmp_path, b"hal_plugin_imx636_evk4", body_bytes=100_000))
+    assert (hd.width_px, hd.height_px, hd.size_from) == (1280, 720, "plugin")
+    stated = read_recording(short, size_px=(800, 600))
+    assert (stated.width_px, stated.height_px, stated.size_from) == (800, 600, "setting")
+    # A plugin not in the table, or one naming a sensor the events do not fit: the extent.
+    unknown = read_recording(_with_header(tmp_path, b"hal_plugin_new_sensor", body_bytes=100_000))
+    assert (unknown.width_px, unknown.height_px, unknown.size_from) == (
+        by_events.width_px,
+        by_events.height_px,
+        "events",
+    )
+    small = read_recording(_with_header(tmp_path, b"hal_plugin_genx320_mp", body_bytes=100_000))
+    assert small.size_from == "events"
 
 
 def test_unreadable_recordings_are_refused_with_the_file_named(tmp_path: Path) -> None:

@@ -103,7 +103,8 @@ class RecordingFitSettings(Settings):
     # "scale": the whole view scaled to fit. The calibration of the fitted events follows.
     reframe: Literal["centre", "scale"] = "centre"
     # The recording's sensor size (width, height) where its file does not state it (a `.raw`
-    # without a geometry line); None: the size the file states, else the events' extent.
+    # without a geometry line); None: the size the file states, else the sensor a Prophesee
+    # file's plugin name names, else the events' extent.
     recorded_size_px: tuple[int, int] | None = None
     # The recording camera's intrinsics at its own size, for the fitted calibration; None:
     # the rig's focal length and the recorded sensor's centre.

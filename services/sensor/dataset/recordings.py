@@ -12,7 +12,9 @@ No format is decoded here: faery (a Rust decoder) and dv-processing read the byt
 HDF5 containers; this module only picks the reader, maps its fields onto EVENT_DTYPE and
 finds the sensor size. A `.raw` file often has no geometry line (the samples in
 ../shared/samples/ have none): the size then comes from `recorded_size_px`, else from the
-events' extent (largest x and y + 1), and `Recording.size_from` says which.
+sensor its `% plugin_name` header line names (`PLUGIN_SIZES`), else from the events' extent
+(largest x and y + 1, which a short recording can leave a few pixels short), and
+`Recording.size_from` says which.
 
 faery and h5py are imported where used (heavy optional packages of the `sensor` extra).
 """
@@ -37,7 +39,7 @@ from services.sensor.events import EVENT_DTYPE, Events, validate_events
 from services.sensor.reframe import Reframe, fit_reframe, fitted_camera
 from shared.config import CameraSettings, RecordingFitSettings, RigConfig, recording_fit
 
-SizeFrom = Literal["file", "setting", "events"]
+SizeFrom = Literal["file", "setting", "plugin", "events"]
 
 FAERY_SUFFIXES = {".raw": "Prophesee EVT", ".dat": "Prophesee DAT", ".es": "Event Stream"}
 HDF5_SUFFIXES = (".h5", ".hdf5")
@@ -60,6 +62,16 @@ _FIELD_NAMES = {
     "t": ("t", "ts", "timestamp", "timestamps", "t_us"),
     "p": ("p", "ps", "polarity", "polarities", "on"),
 }
+# The sensor behind a Prophesee `% plugin_name` (a file without a geometry line still names
+# its camera's HAL plugin), by a part of the name: (part, (width, height)), first match wins.
+# Gen3 / Gen3.1 VGA sensors; Gen4 / Gen4.1 and the Sony IMX636 HD ones; GenX320 (as
+# OpenEB's plugins and the readers that infer the size from them: Prophesee's, CenturyArks').
+PLUGIN_SIZES = (
+    ("genx320", (320, 320)),
+    ("imx636", (1280, 720)),
+    ("gen4", (1280, 720)),
+    ("gen3", (640, 480)),
+)
 # Sizes faery reports when a file states none: two different ones tell "stated" from "not".
 _PROBE_SIZES = ((1, 1), (2, 2))
 # The largest sensor faery decodes into when the size is unknown (uint16 coordinates).
@@ -75,7 +87,7 @@ class Recording:
     """Events of one recording on its own clock and pixel grid.
 
     events: (N,) EVENT_DTYPE, time sorted, inside width_px x height_px.
-    size_from: where the size came from ("file", "setting", "events").
+    size_from: where the size came from ("file", "setting", "plugin", "events").
     """
 
     path: Path
@@ -90,7 +102,12 @@ class Recording:
         span_ms = 0.0
         if self.events.size:
             span_ms = (int(self.events["t_us"][-1]) - int(self.events["t_us"][0])) / 1e3
-        how = {"file": "", "setting": " (source.recorded_size_px)", "events": " (from the events)"}
+        how = {
+            "file": "",
+            "setting": " (source.recorded_size_px)",
+            "plugin": " (from its plugin name)",
+            "events": " (from the events)",
+        }
         return (
             f"{self.path.name}: {self.format}, {self.width_px}x{self.height_px} px"
             f"{how[self.size_from]}, {self.events.shape[0]} events over {span_ms:.1f} ms"
@@ -236,6 +253,7 @@ def _read_faery(path: Path, size_px: tuple[int, int] | None) -> Recording:
             for probe in _PROBE_SIZES
         }
         size_from: SizeFrom = "file"
+        plugin = _plugin_size(path) if what.startswith("Prophesee") else None
         if len(stated) == 1:
             size = next(iter(stated))
         elif size_px is not None:
@@ -245,21 +263,42 @@ def _read_faery(path: Path, size_px: tuple[int, int] | None) -> Recording:
         raw = faery.events_stream_from_file(path, dimensions_fallback=size).to_array()
     except RuntimeError as error:
         raise RecordingError(f"{path} is not a readable {what} file: {error}") from None
-    width, height = _extent(raw["x"], raw["y"]) if size_from == "events" else size
+    if size_from == "events":
+        size = _extent(raw["x"], raw["y"])
+        # The sensor the plugin names, unless the events lie outside it (a plugin the
+        # table has wrong): the extent can be a few pixels short of the sensor.
+        if plugin is not None and size[0] <= plugin[0] and size[1] <= plugin[1]:
+            size_from, size = "plugin", plugin
+    width, height = size
     events = _to_events(raw["t"].astype(np.int64), raw["x"], raw["y"], raw["on"])
     return Recording(path, what, events, int(width), int(height), size_from)
 
 
-def _evt_version(path: Path) -> str | None:
-    """The `% evt X.Y` header line of a Prophesee .raw file, as "EVT X.Y" (None: no line)."""
+def _header_value(path: Path, key: bytes) -> str | None:
+    """The value of a Prophesee file's `% KEY VALUE` header line (None: no such line)."""
     with path.open("rb") as handle:
         for line in handle:
             if not line.startswith(b"%"):
                 return None
             words = line[1:].split()
-            if len(words) >= 2 and words[0] == b"evt":
-                return f"EVT {words[1].decode('ascii', 'replace')}"
+            if len(words) >= 2 and words[0] == key:
+                return words[1].decode("ascii", "replace")
     return None
+
+
+def _evt_version(path: Path) -> str | None:
+    """The `% evt X.Y` header line of a Prophesee .raw file, as "EVT X.Y" (None: no line)."""
+    version = _header_value(path, b"evt")
+    return None if version is None else f"EVT {version}"
+
+
+def _plugin_size(path: Path) -> tuple[int, int] | None:
+    """(width, height) of the sensor the `% plugin_name` header line names (`PLUGIN_SIZES`);
+    None without the line or for a plugin not in the table."""
+    plugin = _header_value(path, b"plugin_name")
+    if plugin is None:
+        return None
+    return next((size for part, size in PLUGIN_SIZES if part in plugin.lower()), None)
 
 
 def _first_of(names: Any, field: str) -> str | None:

@@ -10,8 +10,9 @@ It is also the commander the actuator's watchdog listens for: a Heartbeat every
 `estimate.heartbeat_period_s`, from the moment it serves (so before any command it sends).
 A shot the policy gives up (no prediction for `estimate.prediction_timeout_s`, no commit
 within `estimate.timeout_s`, no estimate from the predictions, an impact beyond the rail's
-reach, an estimate too uncertain or whose impact is not after the commit
-(`estimate.drop_late_decisions`), predictions that showed no incoming ball: the policy's
+reach, an estimate too uncertain, one whose impact is not after the commit or sooner after
+the trigger than the fastest flight (`estimate.drop_late_decisions`), predictions that showed
+no incoming ball: the policy's
 `GiveUp`, with its reason) is given up with a safe command (`actuate.safe_action`: hold or
 centre) that says why, and a warning in the log; a shot the network saw no ball in says "no
 ball seen".

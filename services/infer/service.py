@@ -45,6 +45,7 @@ _BEHI_CONTRACT = (
     "period_s",
     "full_view",
     "recent_s",
+    "noise_filter_us",
 )
 
 

@@ -14,6 +14,7 @@ import numpy.typing as npt
 
 from services.sensor.behi import BehiAccumulator, BehiError, CellClock, pack_behi
 from services.sensor.events import Events
+from services.sensor.noise import BackgroundActivityFilter
 from services.sensor.resize import resize_binary
 from shared.config import BehiSettings
 from shared.messages import Behi, Stamps
@@ -98,6 +99,14 @@ class BehiPipeline:
             self.recent = BehiAccumulator(
                 width_px, height_px, window="sliding", window_us=self._recent_us[-1]
             )
+        # behi.noise_filter_us: events with no neighbour firing that shortly before them are
+        # not drawn (services/sensor/noise.py); its memory starts afresh at each trigger, as
+        # the events a shot's BEHIs are built from do.
+        self.noise: BackgroundActivityFilter | None = None
+        if settings.noise_filter_us > 0:
+            self.noise = BackgroundActivityFilter(
+                width_px=width_px, height_px=height_px, dt_us=settings.noise_filter_us
+            )
         self.shot_id = -1
         self._trigger_us = 0
         self._next_index = 0
@@ -115,10 +124,14 @@ class BehiPipeline:
         self.accumulator.reset(self._trigger_us)
         if self.recent is not None:
             self.recent.reset(self._trigger_us)
+        if self.noise is not None:
+            self.noise.reset()
 
     def feed(self, events: Events) -> None:
         """Add events (shape (n,), EVENT_DTYPE, time sorted, after the previous batch)."""
         if self.shot_id >= 0 and events.size:
+            if self.noise is not None:
+                events = self.noise(events)
             self.accumulator.add(events)
             if self.recent is not None:
                 self.recent.add(events)

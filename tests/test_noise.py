@@ -1,0 +1,122 @@
+"""The background-activity filter (services/sensor/noise.py) and its place in the BEHI pipeline."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from pydantic import ValidationError
+
+from services.sensor import noise
+from services.sensor.events import EVENT_DTYPE, Events, make_events
+from services.sensor.kernels import HAVE_NUMBA
+from services.sensor.noise import BackgroundActivityFilter
+from services.sensor.pipeline import BehiPipeline
+from shared.config import BehiSettings
+
+
+def _filter(dt_us: int = 2000) -> BackgroundActivityFilter:
+    return BackgroundActivityFilter(width_px=64, height_px=48, dt_us=dt_us)
+
+
+def test_an_event_passes_only_after_a_neighbour_fired_within_dt() -> None:
+    f = _filter(2000)
+    events = make_events(
+        [1_000, 1_500, 10_000, 13_000, 20_000, 20_500, 30_000],
+        [10, 11, 30, 31, 50, 50, 0],
+        [10, 10, 20, 21, 5, 5, 0],
+        [1, 1, 0, 0, 1, 1, 1],
+    )
+    # (10, 10) alone; (11, 10) 0.5 ms after its neighbour: passes; (31, 21) 3 ms after its
+    # diagonal neighbour: too late; a pixel's own earlier event is no neighbour (a hot pixel
+    # does not pass itself); the sensor's corner has neighbours off the sensor, never fired.
+    assert f.keep(events).tolist() == [False, True, False, False, False, False, False]
+
+
+def test_the_pixels_times_carry_over_from_one_batch_to_the_next_until_reset() -> None:
+    f = _filter(2000)
+    assert f.keep(make_events([1_000], [5], [5], [1])).tolist() == [False]
+    assert f.keep(make_events([2_000], [6], [6], [1])).tolist() == [True]
+    f.reset()
+    assert f.keep(make_events([2_500], [5], [6], [1])).tolist() == [False]
+    with pytest.raises(ValueError, match="dt_us must be > 0"):
+        BackgroundActivityFilter(width_px=4, height_px=4, dt_us=0)
+
+
+def _random_events(n: int, seed: int) -> Events:
+    rng = np.random.default_rng(seed)
+    events = np.zeros(n, dtype=EVENT_DTYPE)
+    events["t_us"] = np.sort(rng.integers(0, 500_000, n))
+    events["x"] = rng.integers(0, 64, n)
+    events["y"] = rng.integers(0, 48, n)
+    return events
+
+
+@pytest.mark.skipif(not HAVE_NUMBA, reason="the compiled kernel needs numba (the sensor extra)")
+@pytest.mark.parametrize("dt_us", [200, 2000])
+def test_the_numpy_fallback_keeps_what_the_compiled_filter_keeps(dt_us: int) -> None:
+    # Many ties in time and pixel: the numpy form follows the arrival order as the loop does.
+    events = _random_events(60_000, seed=dt_us)
+    compiled, fallback = _filter(dt_us), _filter(dt_us)
+    kept = np.concatenate([compiled.keep(events[i : i + 7_000]) for i in range(0, 60_000, 7_000)])
+    latest = fallback._latest
+    again = np.concatenate(
+        [
+            noise._keep_python(
+                chunk["t_us"].astype(np.int64),
+                fallback.pixels(chunk),
+                latest,
+                fallback._stride,
+                dt_us,
+            )
+            for chunk in np.array_split(events, 11)
+        ]
+    )
+    assert 0.05 < kept.mean() < 0.95
+    np.testing.assert_array_equal(kept, again)
+    np.testing.assert_array_equal(compiled._latest, fallback._latest)
+
+
+def test_the_pipeline_draws_a_moving_edge_and_drops_the_noise_around_it() -> None:
+    # A 3-pixel-tall edge moving 1 px per 0.5 ms, and as many noise events spread over the
+    # sensor: with the filter the BEHI holds the edge's cells and almost none of the noise's.
+    rng = np.random.default_rng(3)
+    t_edge = np.repeat(np.arange(40) * 500 + 100, 3)
+    x_edge = np.repeat(np.arange(40) + 10, 3)
+    y_edge = np.tile([20, 21, 22], 40)
+    t_noise = rng.integers(0, 20_000, 120)
+    x_noise, y_noise = rng.integers(0, 64, 120), rng.integers(0, 64, 120)
+    t = np.concatenate([t_edge, t_noise])
+    order = np.argsort(t, kind="stable")
+    events = make_events(
+        t[order],
+        np.concatenate([x_edge, x_noise])[order],
+        np.concatenate([y_edge, y_noise])[order],
+        np.ones(t.size, dtype=np.int8),
+    )
+    images = {}
+    for dt_us in (0, 2000):
+        settings = BehiSettings.model_validate(
+            {
+                "input_size_px": 64,
+                "crop_px": (0, 0, 64, 64),
+                "recent_s": 0.0,
+                "noise_filter_us": dt_us,
+            }
+        )
+        pipeline = BehiPipeline(settings, width_px=64, height_px=64, max_count=2)
+        pipeline.trigger(0, 0)
+        pipeline.feed(events)
+        images[dt_us] = pipeline.advance(20_000)[-1].image
+    edge = np.zeros((64, 64), dtype=bool)
+    edge[y_edge, x_edge] = True
+    assert images[0][edge].all()
+    assert images[0][~edge].sum() >= 100
+    # The edge's first event has no earlier neighbour; every later one has.
+    assert images[2000][edge].sum() >= edge.sum() - 3
+    assert images[2000][~edge].sum() <= 10
+
+
+def test_the_setting_is_checked() -> None:
+    with pytest.raises(ValidationError, match="noise_filter_us"):
+        BehiSettings.model_validate({"noise_filter_us": -1})
+    assert BehiSettings().noise_filter_us == 0

@@ -53,9 +53,10 @@ class BehiSettings(Settings):
     recent_s: tuple[float, ...] = (0.02,)
     # Ours: the background-activity filter in front of the BEHI (services/sensor/noise.py): an
     # event is drawn only if one of its 8 neighbours fired at most this long (us) before it;
-    # 0: off. On by a model trained with it: the shipped model is not (the sensor ranges'
-    # noise is in its training), and served with 2000 it reads x closer and the TTC later
-    # (docs/results.md, "The background-activity filter").
+    # 0: off. A model trained with it is served only with it (infer refuses another value);
+    # the shipped model is trained without it (the sensor ranges' noise is in its training),
+    # and served with 2000 it reads x closer and the TTC later (docs/results.md, "The
+    # background-activity filter").
     noise_filter_us: int = Field(0, ge=0, le=1_000_000)
 
     @field_validator("recent_s", mode="before")

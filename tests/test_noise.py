@@ -116,7 +116,87 @@ def test_the_pipeline_draws_a_moving_edge_and_drops_the_noise_around_it() -> Non
     assert images[2000][~edge].sum() <= 10
 
 
+def _noise(
+    rate_hz: float, t0_us: int, t1_us: int, *, seed: int, width: int = 64, height: int = 64
+) -> Events:
+    """Shot noise: each pixel of a width x height sensor fires at rate_hz, in [t0_us, t1_us)."""
+    rng = np.random.default_rng(seed)
+    n = rng.poisson(rate_hz * width * height * (t1_us - t0_us) * 1e-6)
+    return make_events(
+        np.sort(rng.integers(t0_us, t1_us, n)),
+        rng.integers(0, width, n),
+        rng.integers(0, height, n),
+        np.ones(n, dtype=np.int8),
+    )
+
+
+def test_the_background_activity_is_the_rate_of_what_the_filter_drops_before_a_time() -> None:
+    f = _filter(2000)
+    noise = _noise(5.0, 0, 200_000, seed=1, width=64, height=48)
+    # 5 Hz per pixel over 64 x 48 pixels: a neighbour within 2 ms now and then passes one.
+    rate = f.activity_hz(noise, until_us=200_000, span_us=100_000)
+    assert 4.0 < rate < 5.0
+    # Only the span before until_us counts: the first 100 ms of it hold none.
+    assert f.activity_hz(noise, until_us=100_000, span_us=50_000) > 4.0
+    assert f.activity_hz(noise[noise["t_us"] >= 150_000], until_us=150_000, span_us=50_000) == 0
+    # A moving edge is no background: all but its first event pass.
+    t = np.arange(40) * 500
+    edge = make_events(t, np.arange(40) + 10, np.full(40, 20), np.ones(40, dtype=np.int8))
+    assert f.activity_hz(edge, until_us=20_000, span_us=20_000) == pytest.approx(
+        1 / (64 * 48 * 0.02)
+    )
+    # It leaves the filter as it found none: the next shot starts afresh.
+    assert f.keep(make_events([1_000], [5], [5], [1])).tolist() == [False]
+    with pytest.raises(ValueError, match="span_us must be > 0"):
+        f.activity_hz(edge, until_us=0, span_us=0)
+
+
+def _gated(min_hz: float) -> BehiPipeline:
+    settings = BehiSettings.model_validate(
+        {
+            "input_size_px": 64,
+            "crop_px": (0, 0, 64, 64),
+            "recent_s": 0.0,
+            "noise_filter_us": 2000,
+            "noise_filter_min_hz": min_hz,
+            "noise_gate_s": 0.05,
+        }
+    )
+    return BehiPipeline(settings, width_px=64, height_px=64, max_count=1)
+
+
+def test_the_gate_filters_only_the_shots_whose_sensor_was_noisy_before_the_trigger() -> None:
+    lone = make_events([100_500], [30], [30], [1])  # one event after the trigger, no neighbour
+    drawn = {}
+    for name, rate_hz in (("noisy", 1.0), ("quiet", 0.1)):
+        pipeline = _gated(0.5)
+        before = _noise(rate_hz, 0, 100_000, seed=2)
+        pipeline.trigger(0, 100_000, before)
+        assert pipeline.activity_hz == pytest.approx(rate_hz, rel=0.25)
+        pipeline.feed(lone)
+        drawn[name] = (pipeline.filtering, int(pipeline.advance(110_000)[0].image.sum()))
+    assert drawn == {"noisy": (True, 0), "quiet": (False, 1)}
+    # No events kept before the trigger: nothing measured, the shot is not filtered.
+    pipeline = _gated(0.5)
+    pipeline.trigger(0, 100_000)
+    assert (pipeline.activity_hz, pipeline.filtering) == (None, False)
+    # Fewer than noise_gate_s of events before it read low: not filtered either.
+    pipeline.trigger(1, 100_000, _noise(1.0, 90_000, 100_000, seed=3))
+    assert pipeline.activity_hz is not None
+    assert pipeline.activity_hz < 0.5
+    assert not pipeline.filtering
+    # Without a gate every shot is filtered, measured or not.
+    pipeline = _gated(0.0)
+    pipeline.trigger(0, 100_000)
+    assert (pipeline.activity_hz, pipeline.filtering, pipeline.gated) == (None, True, False)
+
+
 def test_the_setting_is_checked() -> None:
     with pytest.raises(ValidationError, match="noise_filter_us"):
         BehiSettings.model_validate({"noise_filter_us": -1})
+    with pytest.raises(ValidationError, match="noise_filter_min_hz"):
+        BehiSettings.model_validate({"noise_filter_min_hz": -0.1})
+    with pytest.raises(ValidationError, match="noise_gate_s"):
+        BehiSettings.model_validate({"noise_gate_s": 0})
     assert BehiSettings().noise_filter_us == 0
+    assert BehiSettings().noise_filter_min_hz == 0

@@ -46,6 +46,8 @@ _BEHI_CONTRACT = (
     "full_view",
     "recent_s",
     "noise_filter_us",
+    "noise_filter_min_hz",
+    "noise_gate_s",
 )
 
 

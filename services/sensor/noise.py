@@ -10,7 +10,9 @@ stream may be fed in any batches.
 
 `behi.noise_filter_us` (0: off) puts it in front of the BEHI pipeline (services/sensor/
 pipeline.py), which serves the live sensor and the sample sets alike, so a model trained with
-it sees what it serves on. With numba (the sensor extra) one compiled pass; without, numpy per
+it sees what it serves on; with `behi.noise_filter_min_hz` only in shots whose sensor was that
+noisy before the trigger (`activity_hz`: the events the filter drops there, per pixel per
+second). With numba (the sensor extra) one compiled pass; without, numpy per
 batch (the same events kept but for ties in time).
 """
 
@@ -115,3 +117,16 @@ class BackgroundActivityFilter:
         """The events that pass (`keep`)."""
         kept: Events = events[self.keep(events)]
         return kept
+
+    def activity_hz(self, events: Events, *, until_us: int, span_us: int) -> float:
+        """The sensor's background activity: of `events` (time sorted), those in the span_us
+        before until_us that the filter drops, per pixel per second. The filter starts afresh
+        for this and is left so."""
+        if span_us <= 0:
+            raise ValueError(f"span_us must be > 0, got {span_us}")
+        times = events["t_us"]
+        first, last = np.searchsorted(times, [until_us - span_us, until_us], side="left")
+        self.reset()
+        dropped = int(np.count_nonzero(~self.keep(events[first:last])))
+        self.reset()
+        return dropped / (self.width_px * self.height_px * span_us * 1e-6)

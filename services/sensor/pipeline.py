@@ -101,36 +101,57 @@ class BehiPipeline:
             )
         # behi.noise_filter_us: events with no neighbour firing that shortly before them are
         # not drawn (services/sensor/noise.py); its memory starts afresh at each trigger, as
-        # the events a shot's BEHIs are built from do.
+        # the events a shot's BEHIs are built from do. With behi.noise_filter_min_hz, only in
+        # a shot whose sensor was that noisy before its trigger (`activity_hz`).
         self.noise: BackgroundActivityFilter | None = None
         if settings.noise_filter_us > 0:
             self.noise = BackgroundActivityFilter(
                 width_px=width_px, height_px=height_px, dt_us=settings.noise_filter_us
             )
+        self._gate_us = round(settings.noise_gate_s * 1e6)
+        # The open shot's: the background activity before its trigger (None: not measured,
+        # no gate), and whether its events pass through the filter.
+        self.activity_hz: float | None = None
+        self.filtering = False
         self.shot_id = -1
         self._trigger_us = 0
         self._next_index = 0
+
+    @property
+    def gated(self) -> bool:
+        """Whether the filter waits for a shot's background activity (noise_filter_min_hz)."""
+        return self.noise is not None and self.settings.noise_filter_min_hz > 0
 
     @property
     def open(self) -> bool:
         """Whether a shot is open and has windows left to close."""
         return self.shot_id >= 0 and self._next_index < self.max_count
 
-    def trigger(self, shot_id: int, trigger_us: int) -> None:
-        """Open a shot: its windows start at trigger_us (a new trigger drops the open shot)."""
+    def trigger(self, shot_id: int, trigger_us: int, before: Events | None = None) -> None:
+        """Open a shot: its windows start at trigger_us (a new trigger drops the open shot).
+        before: the events up to the trigger (time sorted; those in the behi.noise_gate_s
+        before it count), which decide behi.noise_filter_min_hz's gate; None: none kept."""
         self.shot_id = shot_id
         self._trigger_us = int(trigger_us)
         self._next_index = 0
         self.accumulator.reset(self._trigger_us)
         if self.recent is not None:
             self.recent.reset(self._trigger_us)
+        self.activity_hz = None
+        self.filtering = self.noise is not None
+        if self.noise is not None and self.gated:
+            if before is not None:
+                self.activity_hz = self.noise.activity_hz(
+                    before, until_us=self._trigger_us, span_us=self._gate_us
+                )
+            self.filtering = (self.activity_hz or 0.0) >= self.settings.noise_filter_min_hz
         if self.noise is not None:
             self.noise.reset()
 
     def feed(self, events: Events) -> None:
         """Add events (shape (n,), EVENT_DTYPE, time sorted, after the previous batch)."""
         if self.shot_id >= 0 and events.size:
-            if self.noise is not None:
+            if self.noise is not None and self.filtering:
                 events = self.noise(events)
             self.accumulator.add(events)
             if self.recent is not None:

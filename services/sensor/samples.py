@@ -71,7 +71,7 @@ def shot_inputs(
     pipeline = BehiPipeline(
         settings, width_px=camera.width_px, height_px=camera.height_px, max_count=n
     )
-    pipeline.trigger(record.index, record.trigger_us)
+    pipeline.trigger(record.index, record.trigger_us, record.events)
     pipeline.feed(record.events[record.events["t_us"] >= record.trigger_us])
     frames = pipeline.advance(record.trigger_us + n * period_us)
     t_us = np.array([f.t_us for f in frames], dtype=np.int64)
@@ -118,7 +118,7 @@ def _window_inputs(
     pipeline = BehiPipeline(
         settings, width_px=camera.width_px, height_px=camera.height_px, max_count=count
     )
-    pipeline.trigger(0, trigger_us)
+    pipeline.trigger(0, trigger_us, events)
     pipeline.feed(events[events["t_us"] >= trigger_us])
     frames = pipeline.advance(trigger_us + count * period_us)
     return (

@@ -136,7 +136,20 @@ class SensorService:
         self._advance(min(trigger.t_us, until_us))  # the previous shot's windows before it
         shot_id = self._next_shot_id if trigger.shot_id is None else trigger.shot_id
         self._next_shot_id = shot_id + 1
-        self.pipeline.trigger(shot_id, trigger.t_us)
+        # The kept events around the trigger: the noise gate (behi.noise_filter_min_hz) reads
+        # those before it, the track the hot pixels there.
+        kept: Events | None = None
+        if self.track is not None or self.pipeline.gated:
+            kept = np.concatenate(self._history) if self._history else empty_events()
+        self.pipeline.trigger(shot_id, trigger.t_us, kept)
+        if self.pipeline.activity_hz is not None:
+            log.info(
+                "shot %d: background activity %.3f Hz per pixel before the trigger, noise "
+                "filter %s",
+                shot_id,
+                self.pipeline.activity_hz,
+                "on" if self.pipeline.filtering else "off",
+            )
         self._start_pub.put(
             ShotStart(
                 shot_id=shot_id, trigger_us=trigger.t_us, source=trigger.kind, wall_ns=now_ns()
@@ -144,9 +157,8 @@ class SensorService:
         )
         if self.recorder is not None:
             self.recorder.on_trigger(trigger, shot_id)
-        if self.track is not None:
-            before = np.concatenate(self._history) if self._history else empty_events()
-            self.track.trigger(shot_id, trigger.t_us, before)
+        if self.track is not None and kept is not None:
+            self.track.trigger(shot_id, trigger.t_us, kept)
         for events in self._history:
             if int(events["t_us"][-1]) >= trigger.t_us:
                 first = int(np.searchsorted(events["t_us"], trigger.t_us, side="left"))

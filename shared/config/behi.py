@@ -58,6 +58,14 @@ class BehiSettings(Settings):
     # and served with 2000 it reads x closer and the TTC later (docs/results.md, "The
     # background-activity filter").
     noise_filter_us: int = Field(0, ge=0, le=1_000_000)
+    # Ours: with noise_filter_us set, the filter draws a shot's BEHIs only when the sensor's
+    # background activity before its trigger reaches this rate: the events the filter drops
+    # over the noise_gate_s before the trigger, per pixel per second (the nominal sensor
+    # 0.11, a camera's own filtering 0.01 or less); 0: every shot is filtered. Where fewer
+    # than noise_gate_s of events precede the trigger the rate reads low and the shot is not
+    # filtered (the sensor keeps 0.2 s; simulated shots hold events.lead_s, 0.05 s).
+    noise_filter_min_hz: float = Field(0.0, ge=0)
+    noise_gate_s: float = Field(0.05, gt=0, le=1.0)
 
     @field_validator("recent_s", mode="before")
     @classmethod

@@ -244,19 +244,27 @@ def test_a_shipped_model_refuses_a_rig_with_other_behi_settings() -> None:
         check_behi_settings(
             predictor, load_config(overrides=["behi.recent_s=[0.02, 0.04]"]).behi, model_path="m"
         )
-    # It predates the background-activity filter, so a rig may serve it with the filter on;
-    # a checkpoint trained with the filter is served only with the same filter.
+    # Trained without the background-activity filter (it predates it, or holds 0), a model
+    # may be served with the filter and its gate on; a checkpoint trained with the filter is
+    # served only with the same filter and gate.
+    gated = load_config(
+        overrides=["behi.noise_filter_us=2000", "behi.noise_filter_min_hz=0.15"]
+    ).behi
     assert "noise_filter_us" not in predictor.behi
-    check_behi_settings(
-        predictor, load_config(overrides=["behi.noise_filter_us=2000"]).behi, model_path="m"
-    )
-    filtered = dict(predictor.behi, noise_filter_us=2000)
-    predictor.behi = filtered
+    check_behi_settings(predictor, gated, model_path="m")
+    unfiltered = dict(predictor.behi, noise_filter_us=0, noise_filter_min_hz=0.0)
+    predictor.behi = unfiltered
+    check_behi_settings(predictor, gated, model_path="m")
+    predictor.behi = dict(unfiltered, noise_filter_us=2000)
     check_behi_settings(
         predictor, load_config(overrides=["behi.noise_filter_us=2000"]).behi, model_path="m"
     )
     with pytest.raises(EvcatcherError, match=r"behi\.noise_filter_us = 2000, this rig has 0"):
         check_behi_settings(predictor, load_config().behi, model_path="m")
+    with pytest.raises(
+        EvcatcherError, match=r"behi\.noise_filter_min_hz = 0\.0, this rig has 0\.15"
+    ):
+        check_behi_settings(predictor, gated, model_path="m")
     # A checkpoint whose settings do not validate is refused by name, not compared.
     predictor.behi = dict(predictor.behi, recent_s=[0.04, 0.02])
     with pytest.raises(

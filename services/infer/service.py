@@ -36,6 +36,8 @@ log = logging.getLogger("evcatcher.infer")
 MAX_QUEUED = 64
 
 
+# The background-activity filter's [behi] settings.
+_FILTER_SETTINGS = ("noise_filter_us", "noise_filter_min_hz", "noise_gate_s")
 # The [behi] settings that change what a BEHI looks like to the network.
 _BEHI_CONTRACT = (
     "window",
@@ -45,9 +47,7 @@ _BEHI_CONTRACT = (
     "period_s",
     "full_view",
     "recent_s",
-    "noise_filter_us",
-    "noise_filter_min_hz",
-    "noise_gate_s",
+    *_FILTER_SETTINGS,
 )
 
 
@@ -66,7 +66,13 @@ def check_behi_settings(predictor: Predictor, settings: BehiSettings, *, model_p
         raise EvcatcherError(
             f"{model_path} holds BEHI settings this rig cannot read: {error}"
         ) from None
+    # A model trained without the background-activity filter may be served with it (the
+    # filter only leaves out events; docs/results.md, "The background-activity filter"); one
+    # trained with it only with the same filter and gate.
+    unfiltered = trained["noise_filter_us"] == 0
     for name in held:
+        if unfiltered and name in _FILTER_SETTINGS:
+            continue
         if trained[name] != live[name]:
             raise EvcatcherError(
                 f"{model_path} was trained with behi.{name} = {trained[name]}, this rig has {live[name]}"

@@ -139,14 +139,17 @@ class BehiPipeline:
             self.recent.reset(self._trigger_us)
         self.activity_hz = None
         self.filtering = self.noise is not None
-        if self.noise is not None and self.gated:
-            if before is not None:
-                self.activity_hz = self.noise.activity_hz(
-                    before, until_us=self._trigger_us, span_us=self._gate_us
-                )
-            self.filtering = (self.activity_hz or 0.0) >= self.settings.noise_filter_min_hz
-        if self.noise is not None:
+        if self.noise is None:
+            return
+        if self.gated and before is not None:
+            # The measurement leaves the filter's memory empty, as the shot starts it.
+            self.activity_hz = self.noise.activity_hz(
+                before, until_us=self._trigger_us, span_us=self._gate_us
+            )
+        else:
             self.noise.reset()
+        if self.gated:
+            self.filtering = (self.activity_hz or 0.0) >= self.settings.noise_filter_min_hz
 
     def feed(self, events: Events) -> None:
         """Add events (shape (n,), EVENT_DTYPE, time sorted, after the previous batch)."""

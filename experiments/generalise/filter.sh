@@ -2,19 +2,23 @@
 # What the background-activity filter (`behi.noise_filter_us`) gives a model trained with it.
 # `filtered`: the shipped model fine-tuned for EPOCHS epochs on SHOTS shots at 7-13 m/s and
 # SHOTS/2 at 13-20 m/s (the recipe's seeds and sidespin, sensors drawn from [sensor_ranges])
-# with the filter at FILTER_US; `control`: the same fine-tuning on the same shots without it.
+# with the filter at FILTER_US; `gated`: the same with the filter only in shots whose
+# background activity reaches GATE_HZ (`behi.noise_filter_min_hz`); `control`: the same
+# fine-tuning on the same shots without it.
 # Each judged by `evcatcher eval --compare` on sets built its own way from the same shots: the
 # nominal test sets at 7-13 and 13-20 m/s, the independent emulator's 40 shots, the range ends
 # of ENDS_PARAMS (30 shots each, the others nominal) and 100 negative windows per kind.
-#   [SHOTS=800] [EPOCHS=2] [FILTER_US=2000] [ENDS_PARAMS="..."] \
+#   [SHOTS=800] [EPOCHS=2] [FILTER_US=2000] [GATE_HZ=0.15] [ENDS_PARAMS="..."] \
 #     bash experiments/generalise/filter.sh OUT
-# OUT/eval-{filtered,control}.md, and the shipped model served on either arm's sets without
-# retraining, OUT/eval-shipped{,-filtered}.md; every step kept where its output is there.
+# OUT/eval-{control,filtered,gated}.md, and the shipped model served on each arm's sets
+# without retraining, OUT/eval-shipped{,-filtered,-gated}.md; every step kept where its output
+# is there.
 set -euo pipefail
 OUT=${1:?output folder}
 SHOTS=${SHOTS:-800}
 EPOCHS=${EPOCHS:-2}
 FILTER_US=${FILTER_US:-2000}
+GATE_HZ=${GATE_HZ:-0.15}
 ENDS_PARAMS=${ENDS_PARAMS:-background_activity_hz threshold_on wall_mean ball_radius_scale}
 # shellcheck source=experiments/generalise/recipe.sh
 . "$(dirname "$0")/recipe.sh"
@@ -35,26 +39,39 @@ gen() {
   fi
 }
 
-# samples NAME [ARGS...]: D/NAME's inputs twice, OUT/control/NAME.npz without the filter and
-# OUT/filtered/NAME.npz with it.
+ARMS="control filtered gated"
+# arm_settings ARM: the [behi] settings of an arm's inputs.
+arm_settings() {
+  case $1 in
+    control) echo "--set behi.noise_filter_us=0" ;;
+    filtered) echo "--set behi.noise_filter_us=$FILTER_US" ;;
+    gated) echo "--set behi.noise_filter_us=$FILTER_US --set behi.noise_filter_min_hz=$GATE_HZ" ;;
+  esac
+}
+
+# samples NAME [ARGS...]: D/NAME's inputs as each arm draws them, OUT/ARM/NAME.npz.
 samples() {
-  local name=$1
+  local name=$1 arm
   shift
-  [ -f "$OUT/control/$name.npz" ] || $EVC dataset samples "$D/$name" "$OUT/control/$name.npz" "$@" >/dev/null
-  [ -f "$OUT/filtered/$name.npz" ] || $EVC dataset samples "$D/$name" "$OUT/filtered/$name.npz" \
-    "$@" --set "behi.noise_filter_us=$FILTER_US" >/dev/null
+  for arm in $ARMS; do
+    # shellcheck disable=SC2046
+    [ -f "$OUT/$arm/$name.npz" ] || $EVC dataset samples "$D/$name" "$OUT/$arm/$name.npz" "$@" \
+      $(arm_settings "$arm") >/dev/null
+  done
 }
 
-# negatives NAME ARGS...: negative windows both ways, as samples.
+# negatives NAME ARGS...: negative windows as each arm draws them, as samples.
 negatives() {
-  local name=$1
+  local name=$1 arm
   shift
-  [ -f "$OUT/control/$name.npz" ] || $EVC dataset negatives "$OUT/control/$name.npz" "$@" >/dev/null
-  [ -f "$OUT/filtered/$name.npz" ] || $EVC dataset negatives "$OUT/filtered/$name.npz" "$@" \
-    --set "behi.noise_filter_us=$FILTER_US" >/dev/null
+  for arm in $ARMS; do
+    # shellcheck disable=SC2046
+    [ -f "$OUT/$arm/$name.npz" ] || $EVC dataset negatives "$OUT/$arm/$name.npz" "$@" \
+      $(arm_settings "$arm") >/dev/null
+  done
 }
 
-mkdir -p "$OUT/control" "$OUT/filtered"
+for arm in $ARMS; do mkdir -p "$OUT/$arm"; done
 # The judging sets first (Makefile model-data's test sets, the emulator's of docs/results.md).
 gen test --shots 60 --seed 3000 --nominal-sensor
 # shellcheck disable=SC2086
@@ -97,10 +114,11 @@ judge_on() {
     --negatives "$S/neg-test.npz" --out "$report" >/dev/null
   echo "$report"
 }
-# The shipped model, served without and with the filter.
+# The shipped model, served as each arm draws its inputs.
 judge_on "$MODEL" control "$OUT/eval-shipped.md"
 judge_on "$MODEL" filtered "$OUT/eval-shipped-filtered.md"
-for arm in control filtered; do
+judge_on "$MODEL" gated "$OUT/eval-shipped-gated.md"
+for arm in $ARMS; do
   S=$OUT/$arm
   [ -f "$S/behi.pt" ] || $EVC train --init "$MODEL" --out "$S/behi.pt" \
     --samples "$S/train.npz" --samples "$S/train-fast.npz" --samples "$S/neg-train.npz" \

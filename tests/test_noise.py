@@ -196,7 +196,8 @@ def test_the_setting_is_checked() -> None:
         BehiSettings.model_validate({"noise_filter_us": -1})
     with pytest.raises(ValidationError, match="noise_filter_min_hz"):
         BehiSettings.model_validate({"noise_filter_min_hz": -0.1})
-    with pytest.raises(ValidationError, match="noise_gate_s"):
-        BehiSettings.model_validate({"noise_gate_s": 0})
+    for gate_s in (0, 0.3):  # the sensor keeps 0.2 s of events before a trigger
+        with pytest.raises(ValidationError, match="noise_gate_s"):
+            BehiSettings.model_validate({"noise_gate_s": gate_s})
     assert BehiSettings().noise_filter_us == 0
     assert BehiSettings().noise_filter_min_hz == 0

@@ -63,9 +63,10 @@ class BehiSettings(Settings):
     # over the noise_gate_s before the trigger, per pixel per second (the nominal sensor
     # 0.11, a camera's own filtering 0.01 or less); 0: every shot is filtered. Where fewer
     # than noise_gate_s of events precede the trigger the rate reads low and the shot is not
-    # filtered (the sensor keeps 0.2 s; simulated shots hold events.lead_s, 0.05 s).
+    # filtered (simulated shots hold events.lead_s, 0.05 s; the sensor keeps 0.2 s, the most
+    # noise_gate_s may be).
     noise_filter_min_hz: float = Field(0.0, ge=0)
-    noise_gate_s: float = Field(0.05, gt=0, le=1.0)
+    noise_gate_s: float = Field(0.05, gt=0, le=0.2)
 
     @field_validator("recent_s", mode="before")
     @classmethod

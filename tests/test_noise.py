@@ -7,6 +7,7 @@ import pytest
 from pydantic import ValidationError
 
 from services.sensor import noise
+from services.sensor import service as sensor_service
 from services.sensor.events import EVENT_DTYPE, Events, make_events
 from services.sensor.kernels import HAVE_NUMBA
 from services.sensor.noise import BackgroundActivityFilter
@@ -196,7 +197,10 @@ def test_the_setting_is_checked() -> None:
         BehiSettings.model_validate({"noise_filter_us": -1})
     with pytest.raises(ValidationError, match="noise_filter_min_hz"):
         BehiSettings.model_validate({"noise_filter_min_hz": -0.1})
-    for gate_s in (0, 0.3):  # the sensor keeps 0.2 s of events before a trigger
+    # The gate looks back no further than the sensor keeps events before a trigger.
+    kept_s = sensor_service._HISTORY_US / 1e6
+    assert BehiSettings(noise_gate_s=kept_s).noise_gate_s == kept_s
+    for gate_s in (0, kept_s + 0.01):
         with pytest.raises(ValidationError, match="noise_gate_s"):
             BehiSettings.model_validate({"noise_gate_s": gate_s})
     assert BehiSettings().noise_filter_us == 0

@@ -13,7 +13,7 @@ pipeline.py), which serves the live sensor and the sample sets alike, so a model
 it sees what it serves on; with `behi.noise_filter_min_hz` only in shots whose sensor was that
 noisy before the trigger (`activity_hz`: the events the filter drops there, per pixel per
 second). With numba (the sensor extra) one compiled pass; without, numpy per
-batch (the same events kept but for ties in time).
+batch (the same events kept, ties in time and pixel in arrival order as the loop).
 """
 
 from __future__ import annotations

@@ -46,7 +46,8 @@ from shared.session import now_ns, wait_for_liveliness
 log = logging.getLogger("evcatcher.sensor")
 
 # Events are kept this long, for a trigger that is known after the events it starts at (the
-# activity trigger fires a few ms after its time, a GPIO edge may lag the camera's batches).
+# activity trigger fires a few ms after its time, a GPIO edge may lag the camera's batches),
+# and for the noise gate's look back before a trigger (behi.noise_gate_s, at most this long).
 _HISTORY_US = 200_000
 # How long a read may wait while no shot is open; with one open, until its next window ends.
 _IDLE_WAIT_S = 0.01
